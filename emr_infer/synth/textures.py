@@ -97,8 +97,12 @@ def _pyramid(img: np.ndarray) -> tuple[np.ndarray, ...]:
 def _bilinear(texture: Texture, level: int, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear sample of one level at its float texel coordinates (N,), mirrored -> (N, 3)."""
     h, w = texture.levels[level].shape[:2]
-    xm = x - np.float32(2 * w) * np.floor(x * np.float32(0.5 / w))  # position in the mirrored tile
-    ym = y - np.float32(2 * h) * np.floor(y * np.float32(0.5 / h))
+    x, y = np.nan_to_num(x, nan=0.0), np.nan_to_num(y, nan=0.0)
+    # Position in the mirrored tile. float32 rounding of x / 2w can land one tile off (a tiny
+    # negative or >= 2w remainder), so the remainder is clipped into the tile; values already
+    # inside are unchanged.
+    xm = np.clip(x - np.float32(2 * w) * np.floor(x * np.float32(0.5 / w)), 0, np.float32(2 * w))
+    ym = np.clip(y - np.float32(2 * h) * np.floor(y * np.float32(0.5 / h)), 0, np.float32(2 * h))
     x0, y0 = np.floor(xm), np.floor(ym)
     fx, fy = (xm - x0)[:, None], (ym - y0)[:, None]
     stride = 2 * w + 1

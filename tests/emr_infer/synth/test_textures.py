@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from emr_infer.synth.textures import LEVELS, TEXTURE_NAMES, sample, texture_bank, texture_index
+from emr_infer.synth.textures import LEVELS, TEXTURE_NAMES, _bilinear, sample, texture_bank, texture_index
 
 
 @pytest.fixture(scope="module")
@@ -58,3 +58,18 @@ def test_sampling_is_continuous(brick):
     s = np.linspace(0, 40, 4001)
     out = sample(brick, s, np.full_like(s, 9.3), np.zeros_like(s))
     assert np.abs(np.diff(out, axis=0)).max() < 0.02
+
+
+
+@pytest.mark.parametrize("level", range(LEVELS))
+def test_float32_tile_boundaries_and_far_texels_stay_inside_the_texture(level):
+    # float32 y / 2h can round up to the next tile just below a multiple (y = 12797.999 on a
+    # 3-row level gave a remainder of -0.001), and far coordinates (6e8) lose whole texels:
+    # both made negative texel indices and crashed `emr synth` on some scenes. NaN too.
+    for texture in texture_bank():
+        h, w = texture.levels[level].shape[:2]
+        k = np.arange(1, 3000, dtype=np.float32)
+        x = np.concatenate([np.nextafter(np.float32(2 * w) * k, np.float32(0)), [925.17474, -3.9167315e8, np.nan, 1]])
+        y = np.concatenate([np.nextafter(np.float32(2 * h) * k, np.float32(0)), [12797.999, 6.045447e8, 0, np.nan]])
+        out = _bilinear(texture, level, x.astype(np.float32), y.astype(np.float32))
+        assert np.isfinite(out).all() and out.min() >= 0 and out.max() <= 1
