@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, str] = {
     "odometry": "emr_infer.cli.odometry_cmd:odometry",
     "bench": "emr_infer.cli.bench_cmd:bench",
     "card": "emr_infer.cli.card_cmd:card",
+    "curves": "emr_infer.cli.curves_cmd:curves",
     # These two need the [train] extra; their modules import torch only when run.
     "train": "models_src.train.cli:train_cmd",
     "export": "export.cli:export_cmd",

@@ -21,6 +21,7 @@ print('torch' in sys.modules)
 @pytest.mark.parametrize("args", [
     ("--help",), ("--version",), ("eval", "--help"), ("synth", "--help"), ("infer", "--help"),
     ("odometry", "--help"), ("bench", "--help"), ("card", "--help"),
+    ("curves", "--help"),
 ])
 def test_cli_does_not_import_torch(args):
     code = CHECK.format(args=repr((args,)))
