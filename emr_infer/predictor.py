@@ -25,8 +25,10 @@ from emr_infer.images import load_image
 from emr_infer.resize import resize_image, resize_outputs
 from emr_infer.session import ModelInfo, file_sha256, open_session, read_model_info, resolve_providers
 
-#: The model shipped with the package (written by issue 7's export of the trained compact model).
-DEFAULT_MODEL = Path(__file__).parent / "assets" / "models" / "emr_compact_n12.onnx"
+#: Folder of the models shipped with the package; ``--model NAME`` picks ``NAME.onnx`` here.
+BUNDLED_DIR = Path(__file__).parent / "assets" / "models"
+#: The model used when none is named (the trained compact model, N = 12; see MODEL.md).
+DEFAULT_MODEL = BUNDLED_DIR / "emr_compact_n12.onnx"
 #: Smallest frame (W, H) accepted.
 MIN_IMAGE_WH = (64, 32)
 #: KITTI 2011_09_26 left colour camera (P_rect_02): fx = fy in pixels of its 1242-wide image.
@@ -150,16 +152,26 @@ def check_frames(image1: np.ndarray, image2: np.ndarray) -> tuple[int, int]:
 
 
 def resolve_model_path(model: str | os.PathLike | None) -> Path:
-    """The model file to load; None is the bundled :data:`DEFAULT_MODEL`."""
+    """The model file to load: a path, the name of a bundled model (``emr_compact_n4``), or
+    None for :data:`DEFAULT_MODEL`."""
     if model is None:
         if not DEFAULT_MODEL.is_file():
             raise EmrError(f"the bundled default model {DEFAULT_MODEL} is not installed; pass --model "
                            f"PATH with an ONNX file written by `emr export`")
         return DEFAULT_MODEL
     path = Path(model)
-    if not path.is_file():
-        raise EmrError(f"model not found: {path}")
-    return path
+    if path.is_file():
+        return path
+    bundled = BUNDLED_DIR / f"{model}.onnx"
+    if path.name == str(model) and bundled.is_file():
+        return bundled
+    names = ", ".join(bundled_models()) or "none"
+    raise EmrError(f"model not found: {path} (not a file, nor a bundled model: {names})")
+
+
+def bundled_models() -> list[str]:
+    """Names of the models shipped in :data:`BUNDLED_DIR` (usable as ``--model NAME``)."""
+    return sorted(p.stem for p in BUNDLED_DIR.glob("*.onnx"))
 
 
 def _to_tensor(image: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:

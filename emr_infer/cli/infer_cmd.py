@@ -158,7 +158,7 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
 @click.argument("inputs", nargs=-1, required=True, metavar="F1 F2 | FOLDER | LIST.txt | VIDEO")
 @click.option("-o", "--output", default="emr_output", show_default=True, type=click.Path(path_type=Path),
               help="Result folder (one pair) or parent of one sub-folder per pair.")
-@click.option("--model", help="Exported ONNX model (default: the bundled model).")
+@click.option("--model", help="Exported ONNX model, or the name of a bundled one (default: the bundled emr_compact_n12).")
 @click.option("--intrinsics", help="fx,fy,cx,cy in pixels of the input frames.")
 @click.option("--calib", help="KITTI calib_cam_to_cam.txt / calib.txt (camera 2), or a file of 4 or 9 numbers.")
 @click.option("--baseline", type=float, help="Stereo baseline in metres (default: the calib's, else 0.54).")

@@ -182,3 +182,16 @@ def test_optimised_graph_is_saved_once_and_a_damaged_one_rebuilt(tmp_path, monke
     assert again.info.sha256 == first.info.sha256
     image = np.zeros((96, 320, 3), np.uint8)
     assert again.predict(image, image, default_intrinsics(320, 96)).depth1.shape == (96, 320)
+
+
+def test_bundled_model_names_resolve_inside_the_package(tmp_path, monkeypatch):
+    from emr_infer.predictor import bundled_models, resolve_model_path
+
+    monkeypatch.setattr("emr_infer.predictor.BUNDLED_DIR", tmp_path)
+    (tmp_path / "emr_fast.onnx").write_bytes(b"x")
+    assert bundled_models() == ["emr_fast"]
+    assert resolve_model_path("emr_fast") == tmp_path / "emr_fast.onnx"
+    with pytest.raises(EmrError, match=r"nor a bundled model: emr_fast\)"):
+        resolve_model_path("emr_slow")
+    with pytest.raises(EmrError, match="model not found"):
+        resolve_model_path("sub/emr_fast")  # a path is never looked up among the bundled names
