@@ -29,15 +29,6 @@ if TYPE_CHECKING:
 REPO_SAMPLES = Path(__file__).resolve().parents[2] / "samples" / "kitti"
 
 
-def _size(text: str) -> tuple[int, int]:
-    """Parse ``WxH``."""
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise EmrError(f"--size must look like 1242x375, got {text!r}") from None
-    return width, height
-
-
 def _table(result: CardResult) -> Table:
     """The card as a rich table: one row per metric, model beside the baselines."""
     from emr_infer.model_card import card_rows
@@ -73,6 +64,7 @@ def card(model: Path, synthetic_tree: Path | None, count: int | None, seed: int 
          markdown_path: Path | None) -> None:
     """Score MODEL and the trivial baselines for the model card."""
     from emr_infer import model_card
+    from emr_infer.bench import parse_size
 
     if not model.is_file():
         raise EmrError(f"model not found: {model}")
@@ -90,7 +82,7 @@ def card(model: Path, synthetic_tree: Path | None, count: int | None, seed: int 
             model, synthetic_tree=synthetic_tree, real_samples=real_samples,
             count=model_card.SYNTH_COUNT if count is None else count,
             seed=model_card.SYNTH_SEED if seed is None else seed,
-            size_wh=model_card.SYNTH_SIZE if size is None else _size(size), threads=threads,
+            size_wh=model_card.SYNTH_SIZE if size is None else parse_size(size), threads=threads,
             drift_frames=model_card.DRIFT_FRAMES if odometry_frames is None else odometry_frames,
             progress=lambda stage: console.print(f"[dim]{stage}...[/dim]"))
     Console().print(_table(result))

@@ -14,16 +14,6 @@ import click
 from rich.console import Console
 from rich.table import Table
 
-from emr_infer.errors import EmrError
-
-
-def _size(text: str) -> tuple[int, int]:
-    """Parse ``WxH``."""
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise EmrError(f"--size must look like 960x540, got {text!r}") from None
-    return width, height
 
 
 def _terms(text: str) -> list[str]:
@@ -53,12 +43,13 @@ def _table(rows: list[tuple[str, int, float, float]], window: int) -> Table:
 @click.option("--size", default="960x540", show_default=True, help="WxH of the image in pixels.")
 def curves(logs: tuple[Path, ...], output: Path, terms: str | None, window: int, size: str) -> None:
     """Plot the loss terms of training logs (train_log.jsonl; several are concatenated in order)."""
+    from emr_infer.bench import parse_size
     from emr_infer.curves import default_terms, draw_curves, read_curves, summarize, write_curves_png
 
     data = read_curves(logs)
     chosen = default_terms(data) if terms is None else _terms(terms)
     rows = summarize(data, chosen, window)
-    image = draw_curves(data, chosen, size=_size(size), window=window)
+    image = draw_curves(data, chosen, size=parse_size(size), window=window)
     write_curves_png(output, image)
     Console().print(_table(rows, window))
     click.echo(f"emr: curves of {len(chosen)} terms written to {output}")

@@ -192,7 +192,7 @@ def test_cli_unknown_term_is_a_one_line_error(tmp_path, two_logs):
 
 
 @pytest.mark.parametrize("args, fragment", [
-    (("--size", "big"), "--size must look like"),
+    (("--size", "big"), "--size expects WIDTHxHEIGHT"),
     (("--size", "100x50"), "at least"),
 ])
 def test_cli_bad_size_is_a_one_line_error(tmp_path, two_logs, args, fragment):
