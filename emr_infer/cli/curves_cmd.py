@@ -15,7 +15,6 @@ from rich.console import Console
 from rich.table import Table
 
 
-
 def _terms(text: str) -> list[str]:
     """Parse a comma-separated term list."""
     return [t.strip() for t in text.split(",") if t.strip()]
