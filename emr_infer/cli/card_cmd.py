@@ -45,7 +45,8 @@ def _table(result: CardResult) -> Table:
 
 
 @click.command("card")
-@click.option("--model", "model", required=True, type=click.Path(path_type=Path), help="Exported ONNX model.")
+@click.option("--model", "model", default=None,
+              help="Exported ONNX model, or the name of a bundled one (default: the bundled model).")
 @click.option("--synthetic-tree", type=click.Path(path_type=Path), default=None,
               help="KITTI Scene Flow tree to score (default: render one into a temporary folder).")
 @click.option("--count", type=int, default=None, help="Pairs to render (default 50).")
@@ -59,15 +60,15 @@ def _table(result: CardResult) -> Table:
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None, help="Write the metrics as JSON.")
 @click.option("--markdown", "markdown_path", type=click.Path(path_type=Path), default=None,
               help="Write the MODEL.md accuracy section.")
-def card(model: Path, synthetic_tree: Path | None, count: int | None, seed: int | None, size: str | None,
+def card(model: str | None, synthetic_tree: Path | None, count: int | None, seed: int | None, size: str | None,
          real_samples: Path | None, threads: int | None, odometry_frames: int | None, json_path: Path | None,
          markdown_path: Path | None) -> None:
     """Score MODEL and the trivial baselines for the model card."""
     from emr_infer import model_card
     from emr_infer.bench import parse_size
+    from emr_infer.predictor import resolve_model_path
 
-    if not model.is_file():
-        raise EmrError(f"model not found: {model}")
+    model = resolve_model_path(model)
     if synthetic_tree is not None and not synthetic_tree.is_dir():
         raise EmrError(f"synthetic tree not found: {synthetic_tree}")
     if count is not None and count < 1:

@@ -297,6 +297,7 @@ def test_cli_renders_a_tree_when_none_is_given(tmp_path, fixture_model):
 
 @pytest.mark.parametrize("args, match", [
     (lambda t, m: ["--model", t / "missing.onnx"], "model not found"),
+    (lambda t, m: ["--model", "emr_no_such_model"], "nor a bundled model: emr_compact_n12"),
     (lambda t, m: ["--model", m, "--real-samples", t / "nowhere"], "real samples folder"),
     (lambda t, m: ["--model", m, "--synthetic-tree", t / "nowhere"], "synthetic tree not found"),
     (lambda t, m: ["--model", m, "--size", "big"], "--size"),
