@@ -161,12 +161,21 @@ def moving_average(values: np.ndarray, window: int) -> np.ndarray:
     return np.concatenate([head, tail])
 
 
+def stage_average(curves: Curves, term: str, window: int) -> np.ndarray:
+    """:func:`moving_average` of a term restarted at every stage change (a stage's loss is
+    another sum of terms, so a window must not mix two stages)."""
+    steps, values = curves.terms[term]
+    starts = np.searchsorted(steps, [step for step, _ in curves.stage_changes], side="left")
+    pieces = [p for p in np.split(values, starts) if len(p)]
+    return np.concatenate([moving_average(p, window) for p in pieces])
+
+
 def summarize(curves: Curves, terms: Sequence[str], window: int) -> list[tuple[str, int, float, float]]:
-    """(term, points, first, last moving-average value) of each term."""
+    """(term, points, first, last moving-average value) of each term (averages per stage)."""
     check_terms(curves, terms)
     rows = []
     for term in terms:
-        average = moving_average(curves.terms[term][1], window)
+        average = stage_average(curves, term, window)
         rows.append((term, len(average), float(average[0]), float(average[-1])))
     return rows
 
@@ -347,7 +356,7 @@ def draw_curves(curves: Curves, terms: Sequence[str], size: tuple[int, int] = (9
         for i, term in enumerate(terms):
             steps, values = curves.terms[term]
             colour = PALETTE[i % len(PALETTE)]
-            units = axes.y_units(moving_average(values, window) if average else values)
+            units = axes.y_units(stage_average(curves, term, window) if average else values)
             _polyline(image, axes.pixels(steps, units), colour if average else faint(colour), 2 if average else 1)
     _draw_legend(image, axes, terms)
     return image

@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from emr_infer.cli import main
-from emr_infer.curves import (PALETTE, Curves, default_terms, draw_curves, faint, moving_average,
+from emr_infer.curves import (PALETTE, Curves, default_terms, draw_curves, faint, moving_average, stage_average,
                               read_curves, summarize)
 from emr_infer.errors import EmrError
 
@@ -105,6 +105,14 @@ def test_default_terms_are_the_prefix_free_main_terms_present(two_logs):
     assert default_terms(read_curves(two_logs)) == ["loss", "d", "p"]
 
 
+def test_moving_average_restarts_at_each_stage_change(tmp_path):
+    first = write_log(tmp_path / "a.jsonl", [step(k, 1, loss=1.0) for k in (1, 2, 3)])
+    second = write_log(tmp_path / "b.jsonl", [step(k, 2, loss=v) for k, v in ((1, 10.0), (2, 20.0))])
+    curves = read_curves([first, second])
+    np.testing.assert_allclose(stage_average(curves, "loss", 3), [1, 1, 1, 10, 15])
+    np.testing.assert_allclose(moving_average(curves.terms["loss"][1], 3), [1, 1, 1, 4, 31 / 3])
+
+
 def test_summarize_gives_points_and_first_and_last_moving_average(two_logs):
     rows = summarize(read_curves(two_logs), ["loss", "p"], window=2)
     assert rows == [("loss", 4, 0.4, pytest.approx(0.85)), ("p", 2, 0.5, pytest.approx(0.45))]
@@ -131,8 +139,9 @@ def test_draw_curves_draws_each_term_in_its_colour(index):
 
 def test_draw_curves_marks_the_stage_change_with_a_vertical_line():
     steps, values = decaying()
-    plain = draw_curves(Curves({"loss": (steps, values)}), ["loss"])
-    marked = draw_curves(Curves({"loss": (steps, values)}, stage_changes=((30.0, 2),)), ["loss"])
+    # window 1: the averages do not depend on where a stage starts, so only the line differs
+    plain = draw_curves(Curves({"loss": (steps, values)}), ["loss"], window=1)
+    marked = draw_curves(Curves({"loss": (steps, values)}, stage_changes=((30.0, 2),)), ["loss"], window=1)
     rows, cols = np.nonzero(np.any(plain[40:-60] != marked[40:-60], axis=2))
     assert len(rows) > 100 and cols.max() - cols.min() <= 2
 
