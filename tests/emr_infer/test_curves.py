@@ -11,6 +11,7 @@ from emr_infer.cli import main
 from emr_infer.curves import (PALETTE, Curves, default_terms, draw_curves, faint, moving_average, stage_average,
                               read_curves, summarize)
 from emr_infer.errors import EmrError
+from tests.cli_checks import assert_user_error
 
 
 def write_log(path, records):
@@ -171,12 +172,6 @@ def run(*args):
     return CliRunner().invoke(main, ["curves", *(str(a) for a in args)])
 
 
-def assert_user_error(result, *fragments):
-    assert result.exit_code == 2, result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("emr: error: "), result.stderr
-    for fragment in fragments:
-        assert fragment in lines[0]
 
 
 def test_cli_writes_a_png_of_the_requested_size(tmp_path, two_logs):

@@ -22,6 +22,7 @@ from tests.emr_infer.kitti.fake_kitti import (
     make_sceneflow_tree,
     write_prediction,
 )
+from tests.cli_checks import assert_user_error
 
 GT_09 = ODOMETRY_SAMPLES / "poses" / "09.txt"
 PRED_09 = ODOMETRY_SAMPLES / "example_predictions" / "example_1" / "09.txt"
@@ -38,13 +39,6 @@ def run_json(tmp_path, *args):
     return json.loads(out.read_text())
 
 
-def assert_user_error(result, *fragments):
-    assert result.exit_code == 2, result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("emr: error: "), result.stderr
-    for fragment in fragments:
-        assert fragment in lines[0]
-    assert "Traceback" not in result.output
 
 
 @pytest.fixture

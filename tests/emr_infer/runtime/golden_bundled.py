@@ -16,9 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from emr_infer.images import load_image
 from emr_infer.kitti.calib import raw_calib_for_width
-from emr_infer.predictor import DEFAULT_MODEL, Predictor, _to_tensor
+from emr_infer.predictor import DEFAULT_MODEL, Predictor
 
 SAMPLES = Path(__file__).resolve().parents[3] / "samples" / "kitti" / "scene_flow_2015" / "training" / "image_2"
 PAIR = (SAMPLES / "000000_10.png", SAMPLES / "000000_11.png")
@@ -30,16 +29,20 @@ WEIGHTS = Path(__file__).resolve().parents[3] / "docs" / "training" / "compact_v
 KEPT = ("depth1", "disparity2", "flow", "rigidity", "depth_change", "ego_motion")
 
 
+class _RecordingPredictor(Predictor):
+    """A Predictor that keeps the model-size outputs of its last graph run."""
+
+    def run(self, *args, **kwargs):
+        self.last_raw = super().run(*args, **kwargs)
+        return self.last_raw
+
+
 def compute() -> dict[str, np.ndarray]:
-    """The bundled model's outputs on the sample pair (single-threaded, CPU)."""
-    predictor = Predictor(threads=1, providers=["cpu"])
-    K = raw_calib_for_width(1242).intrinsics(2)
-    prediction = predictor.predict(*PAIR, intrinsics=K, baseline=0.54)
-    # The same tensors predict() fed the graph, to keep its model-size outputs.
-    first, second = (load_image(p, name) for p, name in zip(PAIR, ("image1", "image2")))
-    wh = predictor.model_size
-    raw = predictor.run(_to_tensor(first, wh), _to_tensor(second, wh), K.resize((1242, 375), wh), 0.54)
-    values = {name: raw[name] for name in KEPT}
+    """The bundled model's outputs on the sample pair (single-threaded, CPU): one predict(),
+    its model-size graph outputs and summaries of its full-resolution outputs."""
+    predictor = _RecordingPredictor(threads=1, providers=["cpu"])
+    prediction = predictor.predict(*PAIR, intrinsics=raw_calib_for_width(1242).intrinsics(2), baseline=0.54)
+    values = {name: predictor.last_raw[name] for name in KEPT}
     values["full_median_depth"] = np.float64(np.median(prediction.depth1))
     values["full_mean_flow"] = prediction.flow.reshape(-1, 2).mean(axis=0).astype(np.float64)
     values["full_ego_motion"] = prediction.ego_motion.astype(np.float64)

@@ -17,7 +17,8 @@ from emr_infer.kitti import png
 from emr_infer.kitti.evaluate import evaluate_sceneflow_dir
 from emr_infer.kitti.npz import load_depth_npz, save_depth_npz
 from emr_infer.kitti.poses import read_poses
-from tests.emr_infer.cli.test_eval_cli import assert_user_error, run, run_json
+from tests.cli_checks import assert_user_error
+from tests.emr_infer.cli.test_eval_cli import run, run_json
 
 from .conftest import DEPTH_PER_BASELINE, FIXTURE_WH, fixture_transform
 from .fixture_trees import RAW_DRIVE, expected_motion, write_odometry_sequence, write_raw_drive, write_sceneflow_frames
