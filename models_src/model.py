@@ -40,11 +40,11 @@ from emr_infer.conventions import KITTI_BASELINE
 from models_src.config import ModelConfig
 from models_src.geometry.corr import CorrPyramid
 from models_src.geometry.dense_se3 import dense_se3_step
-from models_src.geometry.ego import aggregate_ego_motion
+from models_src.geometry.ego import mean_twist
 from models_src.geometry.projective import (backproject, coarse_depth_and_intrinsics,
-                                            induced_flow, pixel_grid, project)
-from models_src.geometry.se3 import se3_act, se3_log
-from models_src.geometry.upsample import convex_upsample, upsample_se3
+                                            pixel_grid, project, twist_induced_motion)
+from models_src.geometry.se3 import se3_act, se3_exp, se3_log
+from models_src.geometry.upsample import convex_upsample, upsample_twist
 from models_src.geometry.sampling import sample
 from models_src.nets.depth import DepthNet, DepthVolume, DepthVolumes, disparity_to_depth
 
@@ -60,24 +60,33 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 class IterationEstimate(NamedTuple):
     """Full-resolution estimate after one refinement iteration (training losses).
 
+    The field is carried as its twist: ``Exp(twist)`` is the SE3 field, and the losses read
+    ``Log T`` (L_s,t, L_c), the flow, the moved points and T_ego, none of which needs the
+    per-pixel matrices.
+
     Attributes:
-        se3_field: (B, H, W, 4, 4) camera 1 -> camera 2 per pixel, metres.
+        twist: (B, H, W, 6) ``Log T`` of the upsampled field, [tau (metres), phi (radians)].
         flow: (B, H, W, 2) induced optical flow, pixels (0 where the depth gate fails).
-        rigidity: (B, H, W) M_r in (0, 1), probability the pixel is static.
-        ego_motion: (B, 4, 4) T_ego.
+        moved: (B, H, W, 3) ``T X`` of each reference pixel's point, metres, other camera's
+            frame (its Z is D1_bar = D1 + dD of L_g).
+        rigidity: (B, H, W) M_r in (0, 1), probability the pixel is static; None in the
+            flow-only estimates of the backward direction.
+        ego_motion: (B, 4, 4) T_ego; None where ``rigidity`` is.
     """
 
-    se3_field: torch.Tensor
+    twist: torch.Tensor
     flow: torch.Tensor
-    rigidity: torch.Tensor
-    ego_motion: torch.Tensor
+    moved: torch.Tensor
+    rigidity: torch.Tensor | None
+    ego_motion: torch.Tensor | None
 
 
 class MotionEstimate(NamedTuple):
     """Motion of the reference frame to the other frame, full resolution, metric.
 
     Attributes:
-        se3_field, ego_motion, rigidity, flow: as :class:`IterationEstimate`, final iteration.
+        se3_field: (B, H, W, 4, 4) camera 1 -> camera 2 per pixel, metres (final iteration).
+        ego_motion, rigidity, flow: as :class:`IterationEstimate`, final iteration.
         depth_change: (B, H, W) dD = Z(T X) - D, metres; D + dD is the other frame's depth of
             the point seen at the reference pixel.
         scene_flow: (B, H, W, 3) T X - X, metres, reference-camera coordinates.
@@ -198,7 +207,8 @@ class EMRModel(nn.Module):
 
     def forward(self, image1: torch.Tensor, image2: torch.Tensor, intrinsics: torch.Tensor,
                 baseline: torch.Tensor, iters: int, *, train_mode: bool = False,
-                with_backward: bool = False, gradient_detach: bool = True) -> EMROutput:
+                with_backward: bool = False, gradient_detach: bool = True,
+                depth_teacher: bool = True) -> EMROutput:
         """Estimate depth and motion of a pair.
 
         Args:
@@ -212,11 +222,13 @@ class EMRModel(nn.Module):
             gradient_detach: EMR's GD strategy: the refinement sees detached depth and only
                 the last iteration's full-resolution outputs carry gradients to the depth
                 network (train mode; no effect on values).
+            depth_teacher: train mode: also run the depth network's raw (teacher) path, whose
+                volumes come back in ``depth_volumes``.
         """
         _check_inputs(image1, image2, intrinsics, baseline, iters)
         batch = image1.shape[0]
         images = torch.cat([image1, image2])
-        volumes = self.depth_net(images, train_mode=train_mode)
+        volumes = self.depth_net(images, train_mode=train_mode, teacher=depth_teacher)
         disparity1, disparity2 = volumes.final.disparity.split(batch)
         depth1 = disparity_to_depth(disparity1, intrinsics[:, 0], baseline)
         depth2 = disparity_to_depth(disparity2, intrinsics[:, 0], baseline)
@@ -229,7 +241,7 @@ class EMRModel(nn.Module):
             # no gradient; building its graph would cost ~1.2 GB per iteration (paper size).
             with torch.no_grad():
                 backward = (self._motion(image2, fmap2, fmap1, depth2, depth1, intrinsics,
-                                         **options),)
+                                         flow_only=True, **options),)
         depth_volumes = _split_volumes(volumes, batch) if train_mode else ()
         return EMROutput(depth1, depth2, disparity1, disparity2, *forward[:6],
                          iterations=forward.iterations, depth_volumes=depth_volumes,
@@ -237,8 +249,13 @@ class EMRModel(nn.Module):
 
     def _motion(self, image: torch.Tensor, fmap_ref: torch.Tensor, fmap_other: torch.Tensor,
                 depth_ref: torch.Tensor, depth_other: torch.Tensor, intrinsics: torch.Tensor, *,
-                iters: int, train_mode: bool, gradient_detach: bool) -> MotionEstimate:
-        """Refine the SE3 field of the reference frame (``image``) towards the other frame."""
+                iters: int, train_mode: bool, gradient_detach: bool,
+                flow_only: bool = False) -> MotionEstimate:
+        """Refine the SE3 field of the reference frame (``image``) towards the other frame.
+
+        ``flow_only``: the per-iteration estimates before the last hold only what the
+        occlusion check reads (twist, flow, moved points; no rigidity or T_ego).
+        """
         net, inp = self.cnet((image - self.rgb_mean) / self.rgb_std)
         corr_fn = CorrPyramid(fmap_ref, fmap_other, self.config.corr.levels,
                               self.config.corr.radius)
@@ -250,14 +267,15 @@ class EMRModel(nn.Module):
         for it in range(iters):
             state = self._refine(state, inp, corr_fn, coarse)
             if train_mode:
-                live = it == iters - 1 or not gradient_detach
-                iterations.append(self._upsample(state, depth_ref if live else
-                                                 depth_ref.detach(), intrinsics))
+                last = it == iters - 1
+                live = last or not gradient_detach
+                iterations.append(self._upsample(state, depth_ref if live else depth_ref.detach(),
+                                                 intrinsics, flow_only=flow_only and not last))
         final = iterations[-1] if train_mode else self._upsample(state, depth_ref, intrinsics)
         points = backproject(depth_ref, intrinsics)
-        moved = se3_act(final.se3_field, points)
-        return MotionEstimate(final.se3_field, final.ego_motion, final.rigidity, final.flow,
-                              moved[..., 2] - depth_ref, moved - points, tuple(iterations))
+        return MotionEstimate(se3_exp(final.twist), final.ego_motion, final.rigidity, final.flow,
+                              final.moved[..., 2] - depth_ref, final.moved - points,
+                              tuple(iterations))
 
     def _initial_state(self, net: torch.Tensor, points: torch.Tensor) -> _State:
         """T = identity, zero rigid-motion and mask embeddings (EMR: zero-initialised)."""
@@ -288,16 +306,18 @@ class EMRModel(nn.Module):
                                tile=se3.tile, use_checkpoint=se3.checkpoint and self.training)
         return _State(out.net, field, out.ae, out.mask_emb, out.up_mask)
 
-    def _upsample(self, state: _State, depth: torch.Tensor,
-                  intrinsics: torch.Tensor) -> IterationEstimate:
+    def _upsample(self, state: _State, depth: torch.Tensor, intrinsics: torch.Tensor, *,
+                  flow_only: bool = False) -> IterationEstimate:
         """Coarse state (internal depth unit) -> metric full-resolution estimate."""
         metric = scale_translation(state.field, 1.0 / INTERNAL_DEPTH_PER_METRE)
-        field_up = upsample_se3(metric, state.up_mask, FACTOR)
+        twist = upsample_twist(metric, state.up_mask, FACTOR)
+        flow, _, _, moved = twist_induced_motion(twist, depth, intrinsics)
+        if flow_only:
+            return IterationEstimate(twist, flow, moved, None, None)
         rigidity = convex_upsample(self.mask_decoder(state.mask_emb), state.up_mask,
                                    FACTOR)[:, 0]
-        flow, _, _ = induced_flow(field_up, depth, intrinsics)
-        return IterationEstimate(field_up, flow, rigidity,
-                                 aggregate_ego_motion(field_up, rigidity))
+        return IterationEstimate(twist, flow, moved, rigidity,
+                                 se3_exp(mean_twist(twist, rigidity)))
 
 
 def _check_inputs(image1: torch.Tensor, image2: torch.Tensor, intrinsics: torch.Tensor,

@@ -12,8 +12,8 @@ then ``H_i += diag(lm H_i,kk + ep)``, ``dx_i = H_i^-1 b_i`` and ``T_i <- Exp(dx_
 The pairwise sums run over tiles of pixels i against the rectangle of j their windows can
 reach, as dense tensors with masks multiplied in, so the graph has no data-dependent
 branches. Only the 13 nonzero Jacobian entries are formed per pair, laid out
-``(B, Ni, m, Nj)``; one batched matmul per residual channel gives both the Gram block and
-(through an extra residual row) the gradient, and constant selection matrices place them.
+``(B, Ni, m, Nj)``; per residual channel one batched matmul gives the Gram block and one the
+gradient, and constant selection matrices place them.
 
 Reference (princeton-vl/RAFT-3D ``se3_field.step_inplace`` + lietorch
 ``extras/se3_inplace_builder.cu``): what is kept and what is changed.
@@ -135,11 +135,11 @@ def _tile_system(side_i, side_j, intrinsics, gates: Gates):
     focal = (intrinsics[:, 0], intrinsics[:, 1], None)  # J_u and J_v carry fx and fy
     hs, bs = [], []
     for rows, r, w, select, f in zip(_jacobian_rows(xn, yn, d), res, weights, _SELECT, focal):
-        m = len(rows)
-        jac_r = torch.stack(rows + [r], 2)  # (B, Ni, m + 1, Nj): entries, then the residual
-        gram = (jac_r[:, :, :m] * w[:, :, None]) @ jac_r.transpose(-1, -2)  # (B, Ni, m, m + 1)
+        jac = torch.stack(rows, 2)  # (B, Ni, m, Nj)
+        weighted = jac * w[:, :, None]
         sel = select.to(p.dtype)
-        h_k, b_k = sel.T @ gram[..., :m] @ sel, (sel.T @ gram[..., m:])[..., 0]
+        h_k = sel.T @ (weighted @ jac.transpose(-1, -2)) @ sel  # (B, Ni, 6, 6)
+        b_k = (sel.T @ (weighted @ r[..., None]))[..., 0]  # (B, Ni, 6)
         if f is not None:
             h_k, b_k = h_k * (f * f)[:, None, None, None], b_k * f[:, None, None]
         hs.append(h_k)

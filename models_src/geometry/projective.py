@@ -7,7 +7,7 @@ from the static input shape; with static shapes the ONNX exporter folds them int
 
 import torch
 
-from models_src.geometry.se3 import se3_act
+from models_src.geometry.se3 import se3_act, se3_exp_act
 
 #: Depth gate of RAFT-3D's ``induced_flow`` (``projective_ops.MIN_DEPTH``, 0.05 in the
 #: current release, 0.1 in the first). A pixel is valid where both Z > this.
@@ -75,6 +75,20 @@ def projective_transform(transform: torch.Tensor, depth: torch.Tensor, intrinsic
     return project(se3_act(transform, backproject(depth, intrinsics)), intrinsics)
 
 
+def _flow_of_moved(points: torch.Tensor, moved: torch.Tensor, depth: torch.Tensor,
+                   intrinsics: torch.Tensor, min_depth: float):
+    """Gated flow, inverse-depth change and validity of points moved from ``points``."""
+    valid = (points[..., 2] > min_depth) & (moved[..., 2] > min_depth)
+    safe_z = torch.where(valid, moved[..., 2], 1.0)
+    uvz = project(torch.cat([moved[..., :2], safe_z[..., None]], -1), intrinsics)
+    grid = pixel_grid(depth.shape[-2], depth.shape[-1], depth)
+    safe_depth = torch.where(valid, depth, 1.0)
+    mask = valid.to(depth.dtype)
+    flow = (uvz[..., :2] - grid) * mask[..., None]
+    d_invz = (uvz[..., 2] - 1.0 / safe_depth) * mask
+    return flow, d_invz, mask
+
+
 def induced_flow(transform: torch.Tensor, depth: torch.Tensor, intrinsics: torch.Tensor, *,
                  min_depth: float = FLOW_MIN_DEPTH):
     """Optical flow and inverse-depth change induced by an SE3 field.
@@ -83,7 +97,8 @@ def induced_flow(transform: torch.Tensor, depth: torch.Tensor, intrinsics: torch
     valid (the division uses a safe depth there, so no inf/NaN reaches the graph).
 
     Args:
-        transform: ``(B, H, W, 4, 4)`` camera 1 -> camera 2, at the resolution of ``depth``.
+        transform: ``(B, H, W, 4, 4)`` camera 1 -> camera 2, at the resolution of ``depth``
+            (or ``(B, 1, 1, 4, 4)``: one transform for every pixel).
         depth: ``(B, H, W)`` frame-1 depth.
         intrinsics: ``(B, 4)`` at ``H x W``.
         min_depth: a pixel is valid where ``Z(X) > min_depth`` and ``Z(T X) > min_depth``.
@@ -93,17 +108,33 @@ def induced_flow(transform: torch.Tensor, depth: torch.Tensor, intrinsics: torch
         as 0/1 in ``depth``'s dtype.
     """
     points = backproject(depth, intrinsics)
-    moved = se3_act(transform, points)
-    valid = (points[..., 2] > min_depth) & (moved[..., 2] > min_depth)
-    safe_z = torch.where(valid, moved[..., 2], 1.0)
-    moved = torch.cat([moved[..., :2], safe_z[..., None]], -1)
-    uvz = project(moved, intrinsics)
-    grid = pixel_grid(depth.shape[-2], depth.shape[-1], depth)
-    safe_depth = torch.where(valid, depth, 1.0)
-    mask = valid.to(depth.dtype)
-    flow = (uvz[..., :2] - grid) * mask[..., None]
-    d_invz = (uvz[..., 2] - 1.0 / safe_depth) * mask
-    return flow, d_invz, mask
+    if transform.shape[1:3] == (1, 1):
+        # One transform per sample: one (H W x 3) @ (3 x 3) product instead of H W tiny ones.
+        batch = points.shape[0]
+        rot, trans = transform[:, 0, 0, :3, :3], transform[:, 0, 0, :3, 3]
+        moved = (points.reshape(batch, -1, 3) @ rot.transpose(1, 2)).reshape(points.shape)
+        moved = moved + trans[:, None, None]
+    else:
+        moved = se3_act(transform, points)
+    return _flow_of_moved(points, moved, depth, intrinsics, min_depth)
+
+
+def twist_induced_motion(twist: torch.Tensor, depth: torch.Tensor, intrinsics: torch.Tensor, *,
+                         min_depth: float = FLOW_MIN_DEPTH):
+    """:func:`induced_flow` of the field ``Exp(twist)``, without forming its matrices.
+
+    Args:
+        twist: ``(B, H, W, 6)`` ``[tau, phi]`` per pixel, translation in the unit of ``depth``.
+        depth, intrinsics, min_depth: as :func:`induced_flow`.
+
+    Returns:
+        ``flow (B, H, W, 2)``, ``d_invz (B, H, W)``, ``valid (B, H, W)`` as
+        :func:`induced_flow`, and ``moved (B, H, W, 3)``: ``Exp(twist) X`` of each pixel's
+        point (other camera's frame, ungated).
+    """
+    points = backproject(depth, intrinsics)
+    moved = se3_exp_act(twist, points)
+    return (*_flow_of_moved(points, moved, depth, intrinsics, min_depth), moved)
 
 
 def coarse_depth_and_intrinsics(depth: torch.Tensor, intrinsics: torch.Tensor, factor: int = 8):

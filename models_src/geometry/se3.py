@@ -41,7 +41,7 @@ def skew(v: torch.Tensor) -> torch.Tensor:
 
 
 def _exp_coefficients(theta2: torch.Tensor):
-    """Rodrigues/left-Jacobian coefficients of ``theta2 = |phi|^2`` ``(*, 1, 1)``.
+    """Rodrigues/left-Jacobian coefficients of ``theta2 = |phi|^2`` (any shape, elementwise).
 
     Returns ``a = sin(t)/t``, ``b = (1 - cos t)/t^2``, ``c = (t - sin t)/t^3``.
     """
@@ -213,6 +213,38 @@ def se3_act(transform: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     _check_last(transform, (4, 4), "transform")
     _check_last(points, (3,), "points")
     return (transform[..., :3, :3] @ points[..., None])[..., 0] + transform[..., :3, 3]
+
+
+def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a x b`` along the last dimension (elementwise; no ``linalg.cross`` in ONNX)."""
+    ax, ay, az = a.unbind(-1)
+    bx, by, bz = b.unbind(-1)
+    return torch.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], -1)
+
+
+def se3_exp_act(xi: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """``Exp(xi) X`` without forming the matrix: ``se3_act(se3_exp(xi), points)``.
+
+    Rodrigues on vectors, ``R X = X + a phi x X + b phi x (phi x X)`` and
+    ``t = V tau = tau + b phi x tau + c phi x (phi x tau)`` with the coefficients of
+    :func:`se3_exp`; a few elementwise operations per point instead of per-point 3x3 matrix
+    products, which is what makes it cheap on dense fields.
+
+    Args:
+        xi: ``(*, 6)`` ``[tau, phi]``.
+        points: ``(*, 3)`` (broadcasts against ``xi``'s leading dims).
+
+    Returns:
+        ``(*, 3)`` transformed points.
+    """
+    _check_last(xi, (6,), "xi")
+    _check_last(points, (3,), "points")
+    tau, phi = xi[..., :3], xi[..., 3:]
+    a, b, c = _exp_coefficients((phi * phi).sum(-1, keepdim=True))
+    phi_x = _cross(phi, points)
+    phi_t = _cross(phi, tau)
+    return (points + a * phi_x + b * _cross(phi, phi_x)
+            + tau + b * phi_t + c * _cross(phi, phi_t))
 
 
 def se3_adjoint(transform: torch.Tensor) -> torch.Tensor:

@@ -42,6 +42,21 @@ def convex_upsample(x: torch.Tensor, mask: torch.Tensor, factor: int) -> torch.T
     return up.permute(0, 1, 4, 2, 5, 3).reshape(batch, dim, factor * height, factor * width)
 
 
+def upsample_twist(transform: torch.Tensor, mask: torch.Tensor, factor: int = 8) -> torch.Tensor:
+    """The twist field ``convex_upsample(Log T)`` of the upsampled SE3 field.
+
+    Args:
+        transform: ``(B, h, w, 4, 4)``.
+        mask: ``(B, 9 * factor**2, h, w)`` logits.
+        factor: upsampling factor.
+
+    Returns:
+        ``(B, f*h, f*w, 6)`` ``[tau, phi]``; ``Exp`` of it is :func:`upsample_se3`.
+    """
+    twist = se3_log(transform).permute(0, 3, 1, 2)
+    return convex_upsample(twist, mask, factor).permute(0, 2, 3, 1)
+
+
 def upsample_se3(transform: torch.Tensor, mask: torch.Tensor, factor: int = 8) -> torch.Tensor:
     """Upsample an SE3 field as ``Exp(convex_upsample(Log T))``.
 
@@ -53,5 +68,4 @@ def upsample_se3(transform: torch.Tensor, mask: torch.Tensor, factor: int = 8) -
     Returns:
         ``(B, f*h, f*w, 4, 4)``.
     """
-    twist = se3_log(transform).permute(0, 3, 1, 2)
-    return se3_exp(convex_upsample(twist, mask, factor).permute(0, 2, 3, 1))
+    return se3_exp(upsample_twist(transform, mask, factor))

@@ -42,6 +42,10 @@ class LossConfig:
             mask (Self-Mono-SF's safeguard); None disables it.
         dipe_low, dipe_up: DIPE keeps ``mu + low sigma < pe < mu + up sigma``.
         dipe_identity: also drop pixels whose unwarped error is lower (stationary test).
+        stage2_teacher: stage 2 also runs the depth network's raw (teacher) decoder path and
+            applies L_d to it (``d_raw``, ``d_smooth_raw``), with the distilled path on flipped
+            features, as stage 1 always does; False runs only the distilled path exactly as at
+            inference (one decoder pass less).
     """
 
     alpha: float = 0.15
@@ -69,6 +73,7 @@ class LossConfig:
     dipe_low: float = masks.DIPE_LOW
     dipe_up: float = masks.DIPE_UP
     dipe_identity: bool = True
+    stage2_teacher: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.alpha <= 1.0:

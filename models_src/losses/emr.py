@@ -172,13 +172,24 @@ def _warp_depth2(inputs: TemporalInputs, flow: torch.Tensor, cfg: LossConfig, de
     return full_image_warp(depth2, flow, inputs.offset) if use_full else backward_warp(depth2, flow)
 
 
-def _ego_terms(inputs: TemporalInputs, out: IterationOutputs, m_noc: torch.Tensor, depth1: torch.Tensor, cfg: LossConfig):
+def identity_error(inputs: TemporalInputs, cfg: LossConfig) -> torch.Tensor | None:
+    """``pe(I1, I2)`` of the unwarped pair for DIPE's stationary test (None when it is off).
+
+    The same for every iteration: :func:`temporal_loss` computes it once.
+    """
+    if not (cfg.emr and cfg.dipe_identity):
+        return None
+    with torch.no_grad():
+        return pe(inputs.image1, inputs.image2, cfg.alpha, cfg.ssim_padding)
+
+
+def _ego_terms(inputs: TemporalInputs, out: IterationOutputs, m_noc: torch.Tensor, depth1: torch.Tensor,
+               cfg: LossConfig, identity: torch.Tensor | None):
     if out.ego is None or out.rigidity is None:
         raise ValueError("emr=True needs ego and rigidity in every IterationOutputs")
     flow, valid_depth = ego_flow(depth1, out.ego, inputs.intrinsics)
     warped, valid = _warp_frame2(inputs, flow, cfg)
     error = pe(inputs.image1, warped, cfg.alpha, cfg.ssim_padding)
-    identity = pe(inputs.image1, inputs.image2, cfg.alpha, cfg.ssim_padding) if cfg.dipe_identity else None
     m_ol = dipe_outlier_mask(error.detach(), identity, valid * valid_depth, cfg.dipe_low, cfg.dipe_up)
     log_ego = se3_log(out.ego)
     return {
@@ -188,7 +199,8 @@ def _ego_terms(inputs: TemporalInputs, out: IterationOutputs, m_noc: torch.Tenso
     }
 
 
-def iteration_terms(inputs: TemporalInputs, out: IterationOutputs, cfg: LossConfig, final: bool) -> dict[str, torch.Tensor]:
+def iteration_terms(inputs: TemporalInputs, out: IterationOutputs, cfg: LossConfig, final: bool,
+                    identity: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """The unweighted per-iteration terms (names in :data:`ITERATION_TERMS`) of one iteration.
 
     Args:
@@ -196,6 +208,7 @@ def iteration_terms(inputs: TemporalInputs, out: IterationOutputs, cfg: LossConf
         out: this iteration's model outputs.
         cfg: weights and switches.
         final: whether this is iteration N (with ``cfg.gd``, earlier ones read detached depth).
+        identity: :func:`identity_error` of ``inputs`` (computed here when None).
     """
     detach = cfg.gd and not final
     depth1 = inputs.depth1.detach() if detach else inputs.depth1
@@ -213,7 +226,9 @@ def iteration_terms(inputs: TemporalInputs, out: IterationOutputs, cfg: LossConf
         "p_ego": zero, "c": zero, "m": zero,
     }
     if cfg.emr:
-        terms.update(_ego_terms(inputs, out, m_noc, depth1, cfg))
+        if identity is None:
+            identity = identity_error(inputs, cfg)
+        terms.update(_ego_terms(inputs, out, m_noc, depth1, cfg, identity))
     return terms
 
 
@@ -227,7 +242,9 @@ def temporal_loss(inputs: TemporalInputs, iterations: Sequence[IterationOutputs]
         raise ValueError("temporal_loss needs at least one iteration")
     n = len(iterations)
     zetas = cfg.iteration_weights(n)
-    per_iteration = [iteration_terms(inputs, out, cfg, final=i == n - 1) for i, out in enumerate(iterations)]
+    identity = identity_error(inputs, cfg)
+    per_iteration = [iteration_terms(inputs, out, cfg, final=i == n - 1, identity=identity)
+                     for i, out in enumerate(iterations)]
     weights = term_weights(cfg)
     weighted = {
         name: weights[name] * sum(z * terms[name] for z, terms in zip(zetas, per_iteration)) for name in ITERATION_TERMS

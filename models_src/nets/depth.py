@@ -208,18 +208,24 @@ class DepthNet(nn.Module):
         bins = self.bins_at(logits.shape[3]).reshape(1, -1, 1, 1)
         return DepthVolume(logits, prob, (prob * bins).sum(dim=1))
 
-    def forward(self, image: torch.Tensor, *, train_mode: bool = False) -> DepthVolumes:
-        """RGB (B, 3, H, W) in [0, 1] -> :class:`DepthVolumes` at (H, W)."""
+    def forward(self, image: torch.Tensor, *, train_mode: bool = False,
+                teacher: bool = True) -> DepthVolumes:
+        """RGB (B, 3, H, W) in [0, 1] -> :class:`DepthVolumes` at (H, W).
+
+        ``teacher``: in train mode also run the raw (teacher) decoder path (a second decoder
+        pass) and run the distilled path on flipped features (``flip_distill``); False runs
+        the distilled path alone, exactly as at inference.
+        """
         features = self.encoder((image - self.mean) / SDFA_STD)
         size = (image.shape[2], image.shape[3])
         if not self.distill:
             return DepthVolumes(self.volume(self.decoder(features, size, False)), ())
-        if not train_mode:
+        if not (train_mode and teacher):
             return DepthVolumes(self.volume(self.decoder(features, size, True)), ())
-        teacher = self.volume(self.decoder(features, size, False))
+        teacher_volume = self.volume(self.decoder(features, size, False))
         if self.flip_distill:
             flipped = [f.flip(3) for f in features]
             fine = self.decoder(flipped, size, True).flip(3)
         else:
             fine = self.decoder(features, size, True)
-        return DepthVolumes(self.volume(fine), (teacher,))
+        return DepthVolumes(self.volume(fine), (teacher_volume,))

@@ -9,7 +9,8 @@ direction (for the occlusion mask M_noc) and returns ``L_total``:
 with the temporal terms of the forward direction (1 -> 2; the time-order swap of the
 augmentation covers 2 -> 1). L_d is SDFA's stereo synthesis + disparity smoothness, on the
 final (distilled) depth output and, when the depth network has one, on the raw (teacher)
-output (terms suffixed ``_raw``), averaged over frames t and t+1.
+output (terms suffixed ``_raw``; in stage 2 only with ``loss.stage2_teacher``), averaged over
+frames t and t+1.
 
 Gradient detachment (``loss.gd``): the model is run with ``gradient_detach`` (the refinement
 sees detached depth and iterations i < N build their flow from detached depth), and D1_bar of
@@ -32,8 +33,6 @@ from typing import Mapping
 import torch
 from torch import nn
 
-from models_src.geometry.projective import backproject
-from models_src.geometry.se3 import se3_act, se3_log
 from models_src.losses.config import LossConfig
 from models_src.losses.emr import (IterationOutputs, LossResult, TemporalInputs, depth_loss,
                                    temporal_loss)
@@ -52,7 +51,8 @@ def both_frames(batch: Mapping[str, torch.Tensor], name: str) -> torch.Tensor:
 
 
 def stereo_depth_loss(volumes: tuple[DepthVolume, ...], bins: torch.Tensor,
-                      batch: Mapping[str, torch.Tensor], cfg: LossConfig) -> LossResult:
+                      batch: Mapping[str, torch.Tensor], cfg: LossConfig, *,
+                      final_is_fine: bool) -> LossResult:
     """L_d of the final output (``volumes[0]``) and the raw output (``volumes[1]``, if any).
 
     Args:
@@ -60,6 +60,8 @@ def stereo_depth_loss(volumes: tuple[DepthVolume, ...], bins: torch.Tensor,
         bins: (K,) disparity bins in pixels of the crop.
         batch: the training batch (crops, uncropped right views, offsets, has_stereo).
         cfg: loss weights.
+        final_is_fine: ``volumes[0]`` is the distilled (fine) output of a depth network with
+            a distilled path (its smoothness weight is ``l_d_smooth_fine``).
     """
     offset = torch.cat([batch["offset"], batch["offset"]])
     stereo = torch.cat([batch["has_stereo"], batch["has_stereo"]])
@@ -68,7 +70,7 @@ def stereo_depth_loss(volumes: tuple[DepthVolume, ...], bins: torch.Tensor,
     result = None
     for index, volume in enumerate(volumes):
         part = depth_loss(left, right, volume.prob, volume.disparity[:, None], bins, cfg,
-                          fine=len(volumes) > 1 and index == 0, full_right=full_right,
+                          fine=final_is_fine and index == 0, full_right=full_right,
                           offset=offset, has_stereo=stereo, tag="" if index == 0 else "_raw")
         result = part if result is None else result.merge(part)
     return result
@@ -86,27 +88,24 @@ def depth_smoothness(depth: torch.Tensor, image: torch.Tensor, cfg: LossConfig) 
 
 
 def iteration_outputs(iterations: tuple[IterationEstimate, ...],
-                      backward: tuple[IterationEstimate, ...], depth1: torch.Tensor,
-                      intrinsics: torch.Tensor, cfg: LossConfig) -> list[IterationOutputs]:
+                      backward: tuple[IterationEstimate, ...],
+                      cfg: LossConfig) -> list[IterationOutputs]:
     """The model's per-iteration estimates in the layout of the temporal losses.
+
+    D1_bar is the Z of the estimate's moved points: the model builds them from the frame-1
+    depth it was told to detach (``gradient_detach``; run it with ``cfg.gd``), so with GD the
+    D1_bar of iterations i < N carries no gradient to the depth network.
 
     Args:
         iterations, backward: N estimates of the 1 -> 2 and 2 -> 1 directions.
-        depth1: (B, h, w) frame-1 depth, metres (detached for i < N when ``cfg.gd``).
-        intrinsics: (B, 4) of the crop.
-        cfg: ``gd`` and ``emr`` decide detachment and whether ego/rigidity are passed.
+        cfg: ``emr`` decides whether ego/rigidity are passed.
     """
-    outputs, last = [], len(iterations) - 1
-    for index, (fwd, bwd) in enumerate(zip(iterations, backward, strict=True)):
-        depth = depth1.detach() if cfg.gd and index < last else depth1
-        depth1_bar = se3_act(fwd.se3_field, backproject(depth, intrinsics))[..., 2]
-        outputs.append(IterationOutputs(
-            flow=fwd.flow.permute(0, 3, 1, 2), flow_bwd=bwd.flow.permute(0, 3, 1, 2),
-            depth1_bar=depth1_bar[:, None],
-            log_field=se3_log(fwd.se3_field).permute(0, 3, 1, 2),
-            ego=fwd.ego_motion if cfg.emr else None,
-            rigidity=fwd.rigidity[:, None] if cfg.emr else None))
-    return outputs
+    return [IterationOutputs(
+        flow=fwd.flow.permute(0, 3, 1, 2), flow_bwd=bwd.flow.permute(0, 3, 1, 2),
+        depth1_bar=fwd.moved[..., 2][:, None], log_field=fwd.twist.permute(0, 3, 1, 2),
+        ego=fwd.ego_motion if cfg.emr else None,
+        rigidity=fwd.rigidity[:, None] if cfg.emr else None)
+        for fwd, bwd in zip(iterations, backward, strict=True)]
 
 
 def temporal_inputs(output: EMROutput, batch: Mapping[str, torch.Tensor]) -> TemporalInputs:
@@ -124,7 +123,8 @@ def stage1_loss(model: EMRModel, batch: Mapping[str, torch.Tensor], cfg: LossCon
     bins = model.depth_net.bins_at(images.shape[3])
     fx = torch.cat([batch["intrinsics"][:, 0]] * 2)
     depth = disparity_to_depth(volumes.final.disparity, fx, torch.cat([batch["baseline"]] * 2))
-    result = stereo_depth_loss((volumes.final, *volumes.teacher), bins, batch, cfg)
+    result = stereo_depth_loss((volumes.final, *volumes.teacher), bins, batch, cfg,
+                               final_is_fine=model.depth_net.distill)
     return result.merge(depth_smoothness(depth, images, cfg))
 
 
@@ -132,15 +132,16 @@ def stage2_loss(model: EMRModel, batch: Mapping[str, torch.Tensor], cfg: LossCon
                 iters: int) -> LossResult:
     """``L_total`` of the whole model with ``iters`` refinement iterations."""
     output = model(batch["left1"], batch["left2"], batch["intrinsics"], batch["baseline"], iters,
-                   train_mode=True, with_backward=True, gradient_detach=cfg.gd)
+                   train_mode=True, with_backward=True, gradient_detach=cfg.gd,
+                   depth_teacher=cfg.stage2_teacher)
     first, second = output.depth_volumes
     volumes = [DepthVolume(*(torch.cat([a, b]) for a, b in zip(first.final, second.final)))]
     volumes += [DepthVolume(*(torch.cat([a, b]) for a, b in zip(t1, t2)))
                 for t1, t2 in zip(first.teacher, second.teacher)]
     bins = model.depth_net.bins_at(batch["left1"].shape[3])
-    result = stereo_depth_loss(tuple(volumes), bins, batch, cfg)
-    estimates = iteration_outputs(output.iterations, output.backward[0].iterations,
-                                  output.depth1, batch["intrinsics"], cfg)
+    result = stereo_depth_loss(tuple(volumes), bins, batch, cfg,
+                               final_is_fine=model.depth_net.distill)
+    estimates = iteration_outputs(output.iterations, output.backward[0].iterations, cfg)
     return result.merge(temporal_loss(temporal_inputs(output, batch), estimates, cfg))
 
 

@@ -76,7 +76,8 @@ def test_train_mode_returns_iterations_volumes_and_backward(train_model):
     assert len(out.iterations) == 2 and len(out.backward) == 1
     assert len(out.backward[0].iterations) == 2
     first = out.iterations[0]
-    assert first.se3_field.shape == (1, 64, 128, 4, 4) and first.flow.shape == (1, 64, 128, 2)
+    assert first.twist.shape == (1, 64, 128, 6) and first.flow.shape == (1, 64, 128, 2)
+    assert first.moved.shape == (1, 64, 128, 3)
     assert first.rigidity.shape == (1, 64, 128) and first.ego_motion.shape == (1, 4, 4)
     assert torch.equal(out.iterations[-1].flow, out.flow)
     assert len(out.depth_volumes) == 2
@@ -84,6 +85,9 @@ def test_train_mode_returns_iterations_volumes_and_backward(train_model):
         assert volumes.final.prob.shape == (1, 49, 64, 128) and len(volumes.teacher) == 1
     assert torch.equal(out.depth_volumes[1].final.disparity, out.disparity2)
     assert out.backward[0].flow.shape == (1, 64, 128, 2)
+    # The backward direction only feeds the occlusion check: flow-only until its last iteration.
+    assert out.backward[0].iterations[0].rigidity is None
+    assert out.backward[0].iterations[-1].ego_motion.shape == (1, 4, 4)
 
 
 def _depth_net_grad_norm(model):

@@ -5,7 +5,7 @@ import torch
 
 from emr_infer.geometry.se3 import se3_weighted_mean
 from models_src.geometry import se3
-from models_src.geometry.ego import aggregate_ego_motion
+from models_src.geometry.ego import aggregate_ego_motion, mean_twist
 from tests.models_src.geometry.helpers import random_twists
 
 #: The eps in the denominator shrinks the mean twist by eps / sum(M) (about 3e-8 here).
@@ -46,3 +46,18 @@ def test_empty_mask_gives_identity_and_finite_gradients():
     torch.testing.assert_close(ego[0], torch.eye(4, dtype=torch.float64))
     ego.sum().backward()
     assert torch.isfinite(mask.grad).all()
+
+
+def test_mean_twist_golden_weighted_mean():
+    twist = torch.zeros(1, 1, 2, 6, dtype=torch.float64)
+    twist[0, 0, 0, 2], twist[0, 0, 1, 2] = 1.0, 4.0
+    weights = torch.tensor([[[3.0, 1.0]]], dtype=torch.float64)
+    # (3 * 1 + 1 * 4) / (4 + eps) = 1.75
+    torch.testing.assert_close(mean_twist(twist, weights, eps=0.0)[0, 2], torch.tensor(1.75, dtype=torch.float64))
+
+
+def test_aggregate_is_exp_of_the_mean_twist_of_the_log_field():
+    twists = random_twists(48, seed=3, max_angle=0.5).reshape(1, 6, 8, 6)
+    weights = torch.rand(1, 6, 8, dtype=torch.float64)
+    torch.testing.assert_close(aggregate_ego_motion(se3.se3_exp(twists), weights),
+                               se3.se3_exp(mean_twist(twists, weights)), atol=1e-12, rtol=0)

@@ -83,6 +83,30 @@ def test_induced_flow_invalid_pixels_are_zero_and_finite(case):
     assert torch.isfinite(depth.grad).all()
 
 
+def test_twist_induced_motion_equals_induced_flow_of_the_exp_field():
+    depth = random_depth(2, 12, 20, seed=6, dtype=torch.float64)
+    twists = random_twists(2 * 12 * 20, seed=7, max_angle=0.2).reshape(2, 12, 20, 6)
+    k = intrinsics(2, dtype=torch.float64)
+    flow, d_invz, valid, moved = projective.twist_induced_motion(twists, depth, k)
+    ref_flow, ref_d_invz, ref_valid = projective.induced_flow(se3.se3_exp(twists), depth, k)
+    assert 0 < ref_valid.sum() < ref_valid.numel()  # both branches of the gate are exercised
+    torch.testing.assert_close(valid, ref_valid, atol=0, rtol=0)
+    torch.testing.assert_close(flow, ref_flow, atol=1e-10, rtol=0)
+    torch.testing.assert_close(d_invz, ref_d_invz, atol=1e-12, rtol=0)
+    expected = se3.se3_act(se3.se3_exp(twists), projective.backproject(depth, k))
+    torch.testing.assert_close(moved, expected, atol=1e-12, rtol=0)
+
+
+def test_induced_flow_of_one_transform_per_sample_equals_the_per_pixel_field():
+    depth = random_depth(2, 6, 9, seed=8, dtype=torch.float64)
+    transform = se3.se3_exp(random_twists(2, seed=9, max_angle=0.3) * 0.5)
+    k = intrinsics(2, dtype=torch.float64)
+    one = projective.induced_flow(transform[:, None, None], depth, k)
+    per_pixel = projective.induced_flow(transform[:, None, None].expand(2, 6, 9, 4, 4), depth, k)
+    for a, b in zip(one, per_pixel):
+        torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+
+
 def test_coarse_pairing_reads_8k_plus_3():
     depth = torch.arange(16 * 24, dtype=torch.float32).reshape(1, 16, 24)
     coarse, k = projective.coarse_depth_and_intrinsics(depth, torch.tensor([[80.0, 72.0, 12.0, 8.0]]))

@@ -125,6 +125,39 @@ def test_left_perturbation_derivative_of_act():
     torch.testing.assert_close(jac, expected)
 
 
+@pytest.mark.parametrize("angle", ANGLES)
+def test_exp_act_equals_act_of_exp(angle):
+    xi = twists_at_angle(32, seed=12, angle=angle)
+    points = torch.randn(32, 3, dtype=torch.float64)
+    torch.testing.assert_close(se3.se3_exp_act(xi, points), se3.se3_act(se3.se3_exp(xi), points),
+                               atol=1e-12, rtol=0)
+
+
+def test_exp_act_golden_quarter_turn_then_translation():
+    # R = Rz(pi/2), tau = (1, 0, 0): t = V tau = (2/pi, 2/pi, 0); R (1, 0, 0) = (0, 1, 0).
+    xi = torch.tensor([1.0, 0.0, 0.0, 0.0, 0.0, math.pi / 2], dtype=torch.float64)
+    moved = se3.se3_exp_act(xi, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
+    torch.testing.assert_close(moved, torch.tensor([2 / math.pi, 1 + 2 / math.pi, 0.0], dtype=torch.float64))
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-5, 0.5, 3.0])
+def test_exp_act_gradients_equal_those_of_act_of_exp(angle):
+    xi = twists_at_angle(8, seed=13, angle=angle).requires_grad_()
+    points = torch.randn(8, 3, dtype=torch.float64, requires_grad=True)
+    weights = torch.randn(8, 3, dtype=torch.float64)
+    fast = torch.autograd.grad((se3.se3_exp_act(xi, points) * weights).sum(), (xi, points))
+    slow = torch.autograd.grad((se3.se3_act(se3.se3_exp(xi), points) * weights).sum(), (xi, points))
+    for a, b in zip(fast, slow):
+        torch.testing.assert_close(a, b, atol=1e-10, rtol=0)
+        assert torch.isfinite(a).all()
+
+
+def test_exp_act_broadcasts_points_against_twists():
+    xi = random_twists(1, seed=14).reshape(1, 1, 6)
+    points = torch.randn(5, 7, 3, dtype=torch.float64)
+    torch.testing.assert_close(se3.se3_exp_act(xi, points), se3.se3_act(se3.se3_exp(xi), points))
+
+
 @pytest.mark.parametrize("max_angle", [1e-6, 1.0, 3.1])
 def test_agrees_with_numpy_exp_log(max_angle):
     xi = random_twists(64, seed=10, max_angle=max_angle)
@@ -146,7 +179,8 @@ def test_agrees_with_numpy_so3_inverse_act():
 @pytest.mark.parametrize(("fn", "shape"), [
     (se3.se3_exp, (4, 3)), (se3.se3_log, (4, 3, 4)), (se3.so3_exp, (6,)), (se3.so3_log, (4, 4)),
     (lambda t: se3.se3_act(t, torch.zeros(3)), (3, 4)),
-], ids=["se3_exp", "se3_log", "so3_exp", "so3_log", "se3_act"])
+    (lambda t: se3.se3_exp_act(t, torch.zeros(3)), (4, 5)),
+], ids=["se3_exp", "se3_log", "so3_exp", "so3_log", "se3_act", "se3_exp_act"])
 def test_bad_shapes_raise(fn, shape):
     with pytest.raises(ValueError, match="must have shape"):
         fn(torch.zeros(shape))

@@ -5,7 +5,7 @@ import torch
 import torch.nn.functional as F
 
 from models_src.geometry import se3
-from models_src.geometry.upsample import convex_upsample, upsample_se3
+from models_src.geometry.upsample import convex_upsample, upsample_se3, upsample_twist
 from tests.models_src.geometry.helpers import random_twists
 
 
@@ -77,3 +77,12 @@ def test_upsample_se3_blends_in_the_lie_algebra():
     mask[:, [4, 5]] = 0.0
     up = se3.se3_log(upsample_se3(field, mask, factor=1))
     torch.testing.assert_close(up[0, 0], torch.stack([0.5 * (twists[0] + twists[1]), 0.5 * twists[1]]))
+
+
+def test_upsample_twist_is_the_log_of_upsample_se3():
+    field = se3.se3_exp(random_twists(2 * 3 * 4, seed=3, max_angle=0.5)).reshape(2, 3, 4, 4, 4)
+    mask = torch.randn(2, 9 * 16, 3, 4, dtype=torch.float64)
+    twist = upsample_twist(field, mask, factor=4)
+    assert twist.shape == (2, 12, 16, 6)
+    torch.testing.assert_close(se3.se3_exp(twist), upsample_se3(field, mask, factor=4), atol=0, rtol=0)
+    torch.testing.assert_close(se3.se3_log(upsample_se3(field, mask, factor=4)), twist, atol=1e-12, rtol=0)

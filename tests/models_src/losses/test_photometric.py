@@ -1,7 +1,9 @@
 import pytest
 import torch
 
-from models_src.losses.photometric import pe, ssim_distance
+import torch.nn.functional as F
+
+from models_src.losses.photometric import box3, pe, ssim_distance
 from tests.models_src.losses.helpers import textured
 
 # Constant images 0.5 vs 0.25: SSIM = (2*0.125 + C1) / (0.25 + 0.0625 + C1) (variances are 0).
@@ -16,6 +18,12 @@ def test_identical_images_give_zero_error(alpha, padding):
     error = pe(image, image, alpha, padding)
     assert error.shape == (2, 1, 9, 11)
     assert torch.count_nonzero(error) == 0
+
+
+def test_box3_is_the_3x3_average_pool():
+    image = textured(2, 3, 9, 11)
+    torch.testing.assert_close(box3(image), F.avg_pool2d(image, 3, 1), atol=1e-15, rtol=0)
+    assert box3(torch.arange(9.0).reshape(1, 1, 3, 3)).item() == 4.0
 
 
 def test_ssim_distance_golden_on_constant_images():

@@ -1,7 +1,8 @@
 import pytest
 import torch
 
-from models_src.losses.stereo import disparity_smoothness, stereo_photometric, synthesise_left
+from models_src.losses.stereo import (disparity_smoothness, stereo_photometric, synthesise_left,
+                                      synthesise_left_sampled)
 from tests.models_src.losses.helpers import textured
 
 BINS = torch.tensor([1.0, 2.0, 4.0, 6.0], dtype=torch.float64)
@@ -78,6 +79,35 @@ def test_disparity_smoothness_is_zero_for_constant_disparity_and_scale_free():
     assert disparity_smoothness(torch.full((1, 1, H, W), 5.0, dtype=torch.float64), image).item() == 0.0
     ramp = torch.arange(W, dtype=torch.float64).expand(1, 1, H, W) + 1.0
     assert disparity_smoothness(3 * ramp, image).item() == pytest.approx(disparity_smoothness(ramp, image).item())
+
+
+#: Fractional bins from 0.3 px to beyond the image (where every tap reads zero).
+FRACTIONAL_BINS = torch.tensor([0.3, 1.0, 2.7, 5.5, 9.25, 30.0], dtype=torch.float64)
+
+
+@pytest.mark.parametrize("offsets", [[(8.0, 1.0), (0.0, 0.0)], [(12.0, 2.0), (3.0, 2.0)]])
+def test_whole_pixel_shift_synthesis_equals_bilinear_sampling(offsets):
+    """The fast path (whole-pixel offsets) gives grid_sample's values and gradients exactly."""
+    gen = torch.Generator().manual_seed(0)
+    right = torch.rand(2, 3, 8, 24, generator=gen, dtype=torch.float64)
+    logits = torch.randn(2, len(FRACTIONAL_BINS), H, W, generator=gen, dtype=torch.float64, requires_grad=True)
+    offset = torch.tensor(offsets, dtype=torch.float64)
+    weights = torch.randn(2, 3, H, W, generator=gen, dtype=torch.float64)
+    results = []
+    for synthesise in (synthesise_left, synthesise_left_sampled):
+        out = synthesise(right, logits.softmax(1), FRACTIONAL_BINS, offset)
+        (grad,) = torch.autograd.grad((out * weights).sum(), logits)
+        results.append((out, grad))
+    torch.testing.assert_close(results[0][0], results[1][0], atol=1e-12, rtol=0)
+    torch.testing.assert_close(results[0][1], results[1][1], atol=1e-12, rtol=0)
+
+
+def test_fractional_offsets_fall_back_to_sampling():
+    right = textured(1, 3, 8, 24)
+    offset = torch.tensor([[8.5, 1.25]], dtype=torch.float64)
+    prob = _one_hot(1)
+    torch.testing.assert_close(synthesise_left(right, prob, BINS, offset),
+                               synthesise_left_sampled(right, prob, BINS, offset))
 
 
 def test_bad_bins_raise():

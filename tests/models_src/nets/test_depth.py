@@ -104,6 +104,15 @@ def test_depth_net_paths(tiny_depth_net, train_mode, teachers):
         assert ((volume.disparity >= bins[0]) & (volume.disparity <= bins[-1])).all()
 
 
+def test_train_mode_without_teacher_runs_the_inference_path_alone(tiny_depth_net):
+    image = torch.rand(2, 3, 32, 64)
+    with torch.no_grad():
+        alone = tiny_depth_net(image, train_mode=True, teacher=False)
+        inference = tiny_depth_net(image, train_mode=False)
+    assert alone.teacher == ()
+    torch.testing.assert_close(alone.final.prob, inference.final.prob, atol=0, rtol=0)
+
+
 def test_final_path_uses_out_fine_and_teacher_uses_out():
     torch.manual_seed(0)
     encoder = ResNet("basic", (1, 1, 1), (8, 8, 16, 16), num_stages=3)

@@ -9,8 +9,10 @@ import torch
 from torch.utils.data import default_collate
 
 from models_src.config import build_model
+from models_src.geometry.projective import backproject
+from models_src.geometry.se3 import se3_exp_act
 from models_src.losses.config import LossConfig
-from models_src.losses.emr import ITERATION_TERMS, iteration_terms, term_weights
+from models_src.losses.emr import ITERATION_TERMS, identity_error, iteration_terms, term_weights
 from models_src.model import IterationEstimate
 from models_src.train.data import build_dataset
 from models_src.train.objective import (TENSOR_KEYS, TrainingObjective, iteration_outputs,
@@ -65,8 +67,7 @@ def test_intermediate_iteration_loss_reaches_the_depth_network_only_without_gd(b
     model = _model()
     out = model(batch["left1"], batch["left2"], batch["intrinsics"], batch["baseline"], 2,
                 train_mode=True, with_backward=True, gradient_detach=gd)
-    estimates = iteration_outputs(out.iterations, out.backward[0].iterations, out.depth1,
-                                  batch["intrinsics"], cfg)
+    estimates = iteration_outputs(out.iterations, out.backward[0].iterations, cfg)
     terms = iteration_terms(temporal_inputs(out, batch), estimates[0], cfg, final=False)
     weights = term_weights(cfg)
     sum(weights[name] * terms[name] for name in ITERATION_TERMS).backward()
@@ -76,34 +77,38 @@ def test_intermediate_iteration_loss_reaches_the_depth_network_only_without_gd(b
     assert any(g is not None and g.abs().sum() > 0 for g in _grads(model.update_block))
 
 
+def _estimate(twist: torch.Tensor, depth: torch.Tensor) -> IterationEstimate:
+    """The estimate the model builds from a twist field on ``depth`` (flow left at zero)."""
+    intrinsics = torch.tensor([[10.0, 10.0, 3.5, 3.5]])
+    moved = se3_exp_act(twist, backproject(depth, intrinsics))
+    return IterationEstimate(twist, torch.zeros(1, 8, 8, 2), moved, torch.ones(1, 8, 8),
+                             torch.eye(4)[None])
+
+
 def test_depth1_bar_of_the_identity_field_is_depth1():
     depth = torch.full((1, 8, 8), 5.0)
     depth[0, 2, 3] = 9.0
-    eye = torch.eye(4).expand(1, 8, 8, 4, 4)
-    estimate = IterationEstimate(eye, torch.zeros(1, 8, 8, 2), torch.ones(1, 8, 8), torch.eye(4)[None])
-    intrinsics = torch.tensor([[10.0, 10.0, 3.5, 3.5]])
-    (out,) = iteration_outputs((estimate,), (estimate,), depth, intrinsics, LossConfig())
+    estimate = _estimate(torch.zeros(1, 8, 8, 6), depth)
+    (out,) = iteration_outputs((estimate,), (estimate,), LossConfig())
     assert torch.allclose(out.depth1_bar[:, 0], depth)
     assert out.flow.shape == (1, 2, 8, 8) and out.log_field.abs().max() < 1e-6
 
 
 def test_depth1_bar_of_a_forward_translation_adds_its_z():
     depth = torch.full((1, 8, 8), 5.0)
-    field = torch.eye(4).repeat(1, 8, 8, 1, 1)
-    field[..., 2, 3] = -1.5  # the camera moves 1.5 m forward: points come 1.5 m closer
-    estimate = IterationEstimate(field, torch.zeros(1, 8, 8, 2), torch.ones(1, 8, 8), field[:, 0, 0])
-    intrinsics = torch.tensor([[10.0, 10.0, 3.5, 3.5]])
-    (out,) = iteration_outputs((estimate,), (estimate,), depth, intrinsics, LossConfig())
+    twist = torch.zeros(1, 8, 8, 6)
+    twist[..., 2] = -1.5  # the camera moves 1.5 m forward: points come 1.5 m closer
+    estimate = _estimate(twist, depth)
+    (out,) = iteration_outputs((estimate,), (estimate,), LossConfig())
     assert torch.allclose(out.depth1_bar, torch.full((1, 1, 8, 8), 3.5))
+    assert torch.equal(out.log_field, twist.permute(0, 3, 1, 2))
 
 
 @pytest.mark.parametrize("emr", [True, False])
 def test_ego_and_rigidity_are_passed_only_with_emr(emr):
-    depth = torch.full((1, 8, 8), 5.0)
-    eye = torch.eye(4).expand(1, 8, 8, 4, 4)
-    estimate = IterationEstimate(eye, torch.zeros(1, 8, 8, 2), torch.ones(1, 8, 8), torch.eye(4)[None])
+    estimate = _estimate(torch.zeros(1, 8, 8, 6), torch.full((1, 8, 8), 5.0))
     cfg = dataclasses.replace(LossConfig(), emr=emr)
-    (out,) = iteration_outputs((estimate,), (estimate,), depth, torch.tensor([[10.0, 10, 3.5, 3.5]]), cfg)
+    (out,) = iteration_outputs((estimate,), (estimate,), cfg)
     assert (out.ego is not None, out.rigidity is not None) == (emr, emr)
 
 
@@ -116,3 +121,30 @@ def test_each_ablation_switch_trains_and_drops_its_terms(batch, switch, zero_ter
     assert torch.isfinite(total)
     assert {k for k, v in terms.items() if k.startswith("w_") and float(v) == 0.0} >= zero_terms
     assert float(terms["w_d"]) > 0 and float(terms["w_s_f"]) > 0
+
+
+def test_stage2_without_the_teacher_path_drops_only_the_raw_depth_terms(batch):
+    cfg = dataclasses.replace(LossConfig(), stage2_teacher=False)
+    _, with_teacher = TrainingObjective(_model(), LossConfig(), 2)(batch, 2)
+    total, terms = TrainingObjective(_model(), cfg, 2)(batch, 2)
+    assert {"d_raw", "d_smooth_raw"} <= set(with_teacher) and "d_raw" not in terms
+    assert set(with_teacher) - set(terms) == {"d_raw", "d_smooth_raw", "w_d_raw", "w_d_smooth_raw"}
+    # The distilled output keeps its own smoothness weight.
+    torch.testing.assert_close(terms["w_d_smooth"], LossConfig().l_d_smooth_fine * terms["d_smooth"])
+    # The distilled path runs as at inference (no flipped features), so its terms differ a little.
+    assert abs(float(terms["d"]) - float(with_teacher["d"])) < 0.01 * float(with_teacher["d"])
+
+
+def test_identity_error_once_a_step_equals_once_an_iteration(batch):
+    model = _model()
+    cfg = LossConfig()
+    out = model(batch["left1"], batch["left2"], batch["intrinsics"], batch["baseline"], 2,
+                train_mode=True, with_backward=True)
+    (first, _) = iteration_outputs(out.iterations, out.backward[0].iterations, cfg)
+    inputs = temporal_inputs(out, batch)
+    shared = iteration_terms(inputs, first, cfg, final=False, identity=identity_error(inputs, cfg))
+    own = iteration_terms(inputs, first, cfg, final=False)
+    assert shared.keys() == own.keys()
+    for name in shared:
+        torch.testing.assert_close(shared[name], own[name], atol=0, rtol=0)
+    assert identity_error(inputs, dataclasses.replace(cfg, dipe_identity=False)) is None
