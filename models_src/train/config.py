@@ -116,6 +116,8 @@ class TrainConfig:
         log_every: write a ``train_log.jsonl`` line every this many steps.
         checkpoint_every: write ``last.pt`` every this many steps (and always at the end).
         validate: run the validation pass at the end of every epoch (needs ``data.val_root``).
+        channels_last: hold the image-resolution networks' weights in the channels-last memory
+            layout in training (faster convolutions on the CPU; the values are the same).
     """
 
     model: ModelConfig = field(default_factory=lambda: preset("compact"))
@@ -127,6 +129,7 @@ class TrainConfig:
     log_every: int = 1
     checkpoint_every: int = 500
     validate: bool = True
+    channels_last: bool = True
     version: int = TRAIN_CONFIG_VERSION
 
     def __post_init__(self) -> None:

@@ -46,6 +46,10 @@ from models_src.train.state import (Progress, TrainingCheckpoint, load_training_
 from models_src.train.validate import validate
 
 LAST, FINAL = "last.pt", "final.pt"
+#: The networks that run at image resolution (1/1 to 1/8): with ``channels_last`` weights their
+#: convolutions (forward and backward) take 15-25 % less time on the CPU (oneDNN). The update
+#: block at 1/8 gains nothing and stays as it is. Values are unchanged either way.
+CHANNELS_LAST_NETS = ("depth_net", "fnet", "cnet")
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,9 @@ class Trainer:
         if init is not None and checkpoint is None:
             _initial_weights(self.model, init)
         self.model.to(self.env.device).train()
+        if config.channels_last:
+            for name in CHANNELS_LAST_NETS:
+                getattr(self.model, name).to(memory_format=torch.channels_last)
         objective = TrainingObjective(self.model, config.loss, config.iters)
         self.objective = objective
         if self.env.world_size > 1:
