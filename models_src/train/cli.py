@@ -24,6 +24,14 @@ import click
 
 from emr_infer.errors import EmrError
 
+#: Training recipes: what stage 2 computes. ``paper``: the paper's form (N = 12 unless
+#: --iters says otherwise; L_d on the depth network's raw path too). ``fast``: N = 4 in
+#: training (RAFT-style: fewer iterations than at test) and the distilled depth path alone in
+#: stage 2 (MODEL.md: which trained the bundled model, and the equal-time comparison).
+RECIPES: dict[str, dict[str, Any]] = {
+    "paper": {"iters": None, "loss": {}},
+    "fast": {"iters": 4, "loss": {"stage2_teacher": False}},
+}
 #: Options a resumed run may set (everything else comes from the checkpoint).
 RESUME_OPTIONS = {"out", "resume", "max_steps", "quiet"}
 ABLATIONS = ("emr", "mrl", "gd", "ivs")
@@ -78,6 +86,10 @@ def build_config(options: dict[str, Any]):
              for key, field in (("resize", "resize_wh"), ("crop", "crop_wh")) if options[key]}
     data = dataclasses.replace(data, **sizes)
     loss = dataclasses.replace(base.loss, **{k: False for k in ABLATIONS if options[f"no_{k}"]})
+    recipe = RECIPES[options["recipe"]]
+    loss = dataclasses.replace(loss, **recipe["loss"])
+    if options["iters"] is None:
+        options = {**options, "iters": recipe["iters"]}
     if options["alpha"] is not None:
         loss = dataclasses.replace(loss, alpha=options["alpha"])
     fields = {k: options[k] for k in ("iters", "seed", "log_every", "checkpoint_every")
@@ -123,6 +135,9 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
 @click.option("--iters", type=click.IntRange(min=1), help="Refinement iterations N (default 12).")
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), help="Base learning rate (1e-4).")
 @click.option("--alpha", type=click.FloatRange(0, 1), help="SSIM weight of pe (paper: 0.15).")
+@click.option("--recipe", type=click.Choice(sorted(RECIPES)), default="paper", show_default=True,
+              help="paper: the paper's stage 2; fast: N = 4 and no raw depth path in stage 2 "
+                   "(an explicit --iters wins).")
 @click.option("--no-emr", is_flag=True, help="Ablation: drop L_p_ego, L_c and L_m.")
 @click.option("--no-mrl", is_flag=True, help="Ablation: drop the mask regularisation L_m.")
 @click.option("--no-gd", is_flag=True, help="Ablation: no gradient detachment.")

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from emr_infer.cli import SUBCOMMANDS, main
 from emr_infer.errors import EmrError
-from models_src.train.cli import parse_epochs, parse_size
+from models_src.train.cli import build_config, parse_epochs, parse_size
 from models_src.train.log import LOG_NAME, read_log
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -93,3 +93,18 @@ def test_cli_module_imports_no_torch():
     code = "import sys, models_src.train.cli; print('torch' in sys.modules)"
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert run.stdout.strip() == "False", run.stderr
+
+
+def _options(*args: str) -> dict:
+    """The options ``emr train`` parses from ``args`` (every other option at its default)."""
+    from models_src.train.cli import train_cmd
+
+    return train_cmd.make_context("train", ["--out", "unused", *args]).params
+
+
+@pytest.mark.parametrize("recipe, iters, teacher", [("paper", None, True), ("fast", None, False),
+                                                    ("fast", 6, False)])
+def test_recipe_sets_the_training_iterations_and_the_depth_teacher(recipe, iters, teacher):
+    config = build_config(_options("--recipe", recipe, *(["--iters", str(iters)] if iters else [])))
+    expected = iters if iters is not None else {"paper": 12, "fast": 4}[recipe]
+    assert config.iters == expected and config.loss.stage2_teacher is teacher
