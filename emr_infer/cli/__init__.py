@@ -23,8 +23,10 @@ SUBCOMMANDS: dict[str, str] = {
     "bench": "emr_infer.cli.bench_cmd:bench",
     "card": "emr_infer.cli.card_cmd:card",
     "curves": "emr_infer.cli.curves_cmd:curves",
-    # These two need the [train] extra; their modules import torch only when run.
+    # These need the [train] extra; their modules import torch only when run (train-bench
+    # only in its worker subprocesses).
     "train": "models_src.train.cli:train_cmd",
+    "train-bench": "models_src.train.bench_cli:train_bench_cmd",
     "export": "export.cli:export_cmd",
 }
 
