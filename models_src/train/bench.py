@@ -132,7 +132,8 @@ class TrainBenchRequest:
     """What ``emr train-bench`` measures (see the command's help).
 
     ``trees`` are measured as they are; each of ``variants`` (config overrides,
-    ``{"loss": {...}, "train": {...}, "model": {...}}``) is measured on the first tree.
+    ``{"loss": {...}, "train": {...}, "model": {...}}``) is measured on the last tree (list the
+    older checkouts first: the table's speed-ups are against the first row).
     """
 
     trees: tuple[str, ...]
@@ -167,7 +168,7 @@ def run_train_bench(request: TrainBenchRequest,
             note(f"generating a synthetic tree with {pairs} pairs at {resize_wh[0]}x{resize_wh[1]}")
         root = Path(request.data) if request.data else ensure_data(Path(tmp), pairs, resize_wh)
         subjects = [(tree, {}) for tree in request.trees]
-        subjects += [(request.trees[0], variant) for variant in request.variants]
+        subjects += [(request.trees[-1], variant) for variant in request.variants]
         specs = [dict(tree=str(Path(tree).resolve()), preset=request.preset, stage=stage,
                       batch_size=batch, iters=request.iters, threads=request.threads,
                       workers=request.workers, warmup=request.warmup, steps=request.steps,

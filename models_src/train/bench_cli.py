@@ -78,7 +78,7 @@ def profile_table(row) -> Table:
 @click.option("--rounds", type=click.IntRange(min=1), default=1, show_default=True,
               help="Repeat every measurement, trees interleaved (drift of a shared machine averages out).")
 @click.option("--variant", "variants", multiple=True,
-              help="Also time the first tree with config overrides, e.g. train.iters=4,loss.zeta=0.8 (repeatable).")
+              help="Also time the last --tree with config overrides, e.g. train.iters=4,loss.zeta=0.8 (repeatable).")
 @click.option("--profile", is_flag=True, help="Also profile one step: top ops, GFLOP and the matmul rate.")
 @click.option("--data", type=click.Path(file_okay=False, exists=True),
               help="A synthetic raw tree to read (default: a small one generated for the run).")
