@@ -118,7 +118,8 @@ def summarise(tree: str, spec: dict[str, Any], results: list[dict[str, Any]]) ->
     median = statistics.median(s["step"] for s in steps)
     profile = next((r for r in results if "top_ops" in r), None)
     return TrainBenchRow(
-        tree=tree, stage=spec["stage"], batch_size=spec["batch_size"], iters=spec["iters"],
+        tree=tree, stage=spec["stage"], batch_size=spec["batch_size"],
+        iters=results[0].get("iters", spec["iters"]),
         threads=results[0]["threads"], steps=len(steps), samples_per_s=spec["batch_size"] / median,
         median_s=median, p90_s=_percentile([s["step"] for s in steps], 0.9),
         phases={p: statistics.median(s[p] for s in steps) for p in PHASES},

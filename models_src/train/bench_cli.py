@@ -18,16 +18,18 @@ from pathlib import Path
 
 import click
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from emr_infer.errors import EmrError
 
 
-def _label(row, base) -> str:
+def _label(row) -> str:
+    """The tree's folder name, with a variant's overrides (escaped: rich reads [...] as markup)."""
     name = Path(row.tree).name or row.tree
     if row.overrides:
         name += " [" + ", ".join(f"{s}.{k}={v}" for s, kv in row.overrides.items() for k, v in kv.items()) + "]"
-    return name
+    return escape(name)
 
 
 def bench_table(rows) -> Table:
@@ -40,7 +42,7 @@ def bench_table(rows) -> Table:
     for row in rows:
         base = first.setdefault((row.stage, row.batch_size), row.samples_per_s)
         phases = [f"{row.phases[p]:.2f}" for p in ("data", "forward", "loss", "backward", "optimizer")]
-        table.add_row(_label(row, base), str(row.stage), str(row.batch_size), str(row.iters),
+        table.add_row(_label(row), str(row.stage), str(row.batch_size), str(row.iters),
                       f"{row.samples_per_s:.3f}", f"{row.samples_per_s / base:.2f}", f"{row.median_s:.2f}",
                       f"{row.p90_s:.2f}", *phases, f"{row.peak_rss_mb:.0f}")
     return table
@@ -50,7 +52,7 @@ def profile_table(row) -> Table:
     """Top ops of the profiled step and the achieved convolution/matmul rate."""
     prof = row.profile
     rate = prof["gflop"] / row.median_s
-    table = Table(title=f"{_label(row, None)} stage {row.stage} batch {row.batch_size}: {prof['gflop']:.1f} "
+    table = Table(title=f"{_label(row)} stage {row.stage} batch {row.batch_size}: {prof['gflop']:.1f} "
                         f"GFLOP a step (conv + matmul, fwd + bwd) = {rate:.1f} GFLOP/s at the median step; "
                         f"float32 matmul {prof['matmul_gflops']:.1f} GFLOP/s ({100 * rate / prof['matmul_gflops']:.0f} %)")
     for name in ("op (self CPU time)", "ms", "share %", "calls"):

@@ -130,7 +130,7 @@ def measure(spec: dict) -> dict:
                               "loss_value": float(total.detach())})
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
         result = {"steps": steps, "peak_rss_mb": peak, "torch": torch.__version__,
-                  "threads": torch.get_num_threads(),
+                  "threads": torch.get_num_threads(), "iters": config.iters,
                   "params": sum(p.numel() for p in model.parameters())}
         if spec.get("profile"):
             def one_step():

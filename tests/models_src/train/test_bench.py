@@ -30,6 +30,7 @@ def test_one_stage1_step_of_this_checkout_gives_a_complete_row(tmp_path):
         assert sum(row["phases"].values()) == pytest.approx(row["median_s"], rel=1e-6)
         assert row["peak_rss_mb"] > 100
     assert "emr train-bench" in result.output and "samples/s" in result.output
+    assert "[train.channels_last=False]" in result.output  # the variant's label survives rich markup
 
 
 def test_a_folder_that_is_not_a_checkout_is_refused(tmp_path):
