@@ -108,15 +108,7 @@ def induced_flow(transform: torch.Tensor, depth: torch.Tensor, intrinsics: torch
         as 0/1 in ``depth``'s dtype.
     """
     points = backproject(depth, intrinsics)
-    if transform.shape[1:3] == (1, 1):
-        # One transform per sample: one (H W x 3) @ (3 x 3) product instead of H W tiny ones.
-        batch = points.shape[0]
-        rot, trans = transform[:, 0, 0, :3, :3], transform[:, 0, 0, :3, 3]
-        moved = (points.reshape(batch, -1, 3) @ rot.transpose(1, 2)).reshape(points.shape)
-        moved = moved + trans[:, None, None]
-    else:
-        moved = se3_act(transform, points)
-    return _flow_of_moved(points, moved, depth, intrinsics, min_depth)
+    return _flow_of_moved(points, se3_act(transform, points), depth, intrinsics, min_depth)
 
 
 def twist_induced_motion(twist: torch.Tensor, depth: torch.Tensor, intrinsics: torch.Tensor, *,

@@ -40,7 +40,7 @@ def synthesise_left(
 ) -> torch.Tensor:
     """``sum_k p_k w(I_r, d_k)``: the left view blended from right images shifted by every bin.
 
-    With whole-pixel crop offsets whose rows lie inside ``right`` (every training crop), the
+    With whole-pixel crop offsets of a crop inside ``right`` (every training crop), the
     shifted images are 1-D blends of two whole-pixel shifts of the right image with weights
     fixed per bin (:func:`_synthesise_row_shifts`, which never forms the ``(B, C, K, h, w)``
     stack); otherwise all bins go through one bilinear ``grid_sample``
@@ -61,11 +61,20 @@ def synthesise_left(
     batch, _, height, width = prob.shape
     if offset is None:
         offset = torch.zeros(batch, 2, dtype=prob.dtype, device=prob.device)
-    whole = bool(torch.equal(offset, offset.round()))
-    rows_inside = whole and int(offset[:, 1].min()) >= 0 and int(offset[:, 1].max()) + height <= right.shape[2]
-    if rows_inside and not right.requires_grad:
+    if _crop_inside_on_whole_pixels(right, prob, bins, offset) and not right.requires_grad:
         return _synthesise_row_shifts(right, prob, bins, offset)
     return synthesise_left_sampled(right, prob, bins, offset)
+
+
+def _crop_inside_on_whole_pixels(right: torch.Tensor, prob: torch.Tensor, bins: torch.Tensor,
+                                 offset: torch.Tensor) -> bool:
+    """Whole-pixel offsets, the crop inside ``right`` and no negative bin: the shift path applies."""
+    if not torch.equal(offset, offset.round()) or float(bins.min()) < 0:
+        return False
+    height, width = prob.shape[2:]
+    x0, y0 = offset[:, 0], offset[:, 1]
+    return (int(x0.min()) >= 0 and int(x0.max()) + width <= right.shape[3]
+            and int(y0.min()) >= 0 and int(y0.max()) + height <= right.shape[2])
 
 
 def synthesise_left_sampled(right: torch.Tensor, prob: torch.Tensor, bins: torch.Tensor,
@@ -84,7 +93,7 @@ def synthesise_left_sampled(right: torch.Tensor, prob: torch.Tensor, bins: torch
 
 def _synthesise_row_shifts(right: torch.Tensor, prob: torch.Tensor, bins: torch.Tensor,
                            offset: torch.Tensor) -> torch.Tensor:
-    """:func:`synthesise_left` for whole-pixel offsets with the crop's rows inside ``right``.
+    """:func:`synthesise_left` for whole-pixel offsets of a crop inside ``right``.
 
     Crop pixel x of bin k samples the right row at ``x + x0 - d_k``; with ``s = floor(-d_k)``
     and ``f = -d_k - s`` that is ``(1 - f) R[x + x0 + s] + f R[x + x0 + s + 1]``, each tap zero
@@ -98,7 +107,7 @@ def _synthesise_row_shifts(right: torch.Tensor, prob: torch.Tensor, bins: torch.
     frac = (shift - whole).tolist()
     whole = whole.long().tolist()
     pad_left = max(0, -min(whole))
-    pad_right = width + 2
+    pad_right = 2  # the crop lies inside: a tap reaches at most one column past its right edge
     x0 = offset[:, 0].long().tolist()
     y0 = offset[:, 1].long().tolist()
     padded = torch.nn.functional.pad(right, (pad_left, pad_right))

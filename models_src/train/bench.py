@@ -27,7 +27,8 @@ from emr_infer.errors import EmrError
 
 WORKER = Path(__file__).with_name("bench_worker.py")
 PHASES = ("data", "forward", "loss", "backward", "optimizer")
-#: Training sizes of the presets (resized frame, crop), as ``train_preset`` sets them.
+#: Training sizes of the presets (resized frame, crop), as ``train_preset`` sets them (a copy:
+#: importing that module imports torch; a test keeps the two equal).
 SIZES = {"compact": ((400, 120), (320, 96)), "paper": ((800, 240), (640, 192))}
 DATA_SEED = 424242
 FRAMES_PER_DRIVE = 10

@@ -108,6 +108,16 @@ def test_act_matches_homogeneous_product():
     torch.testing.assert_close(se3.se3_act(transform, points), homogeneous[:, :3, 0])
 
 
+@pytest.mark.parametrize("points_shape", [(3, 5, 7, 3), (3, 1, 1, 3), (3, 11, 3)])
+def test_act_of_one_transform_per_sample_equals_the_broadcast_product(points_shape):
+    transform = se3.se3_exp(random_twists(3, seed=15))
+    lead = (3,) + (1,) * (len(points_shape) - 2)
+    points = torch.randn(points_shape, dtype=torch.float64)
+    expected = (transform.reshape(*lead, 4, 4)[..., :3, :3] @ points[..., None])[..., 0] \
+        + transform.reshape(*lead, 4, 4)[..., :3, 3]
+    torch.testing.assert_close(se3.se3_act(transform.reshape(*lead, 4, 4), points), expected)
+
+
 def test_adjoint_conjugates_exp():
     transform = se3.se3_exp(random_twists(8, seed=8))
     xi = random_twists(8, seed=9, max_angle=1.0)

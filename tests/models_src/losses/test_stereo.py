@@ -102,9 +102,11 @@ def test_whole_pixel_shift_synthesis_equals_bilinear_sampling(offsets):
     torch.testing.assert_close(results[0][1], results[1][1], atol=1e-12, rtol=0)
 
 
-def test_fractional_offsets_fall_back_to_sampling():
+@pytest.mark.parametrize("offset", [(8.5, 1.25), (-2.0, 1.0), (14.0, 1.0), (8.0, 3.0)],
+                         ids=["fractional", "left_of_image", "past_right_edge", "below_image"])
+def test_other_offsets_fall_back_to_sampling(offset):
     right = textured(1, 3, 8, 24)
-    offset = torch.tensor([[8.5, 1.25]], dtype=torch.float64)
+    offset = torch.tensor([offset], dtype=torch.float64)
     prob = _one_hot(1)
     torch.testing.assert_close(synthesise_left(right, prob, BINS, offset),
                                synthesise_left_sampled(right, prob, BINS, offset))

@@ -10,7 +10,8 @@ from click.testing import CliRunner
 
 from emr_infer.cli import main
 from emr_infer.errors import EmrError
-from models_src.train.bench import PHASES, parse_variant
+from models_src.train.bench import PHASES, SIZES, parse_variant
+from models_src.train.config import train_preset
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -58,3 +59,9 @@ def test_parse_variant(text, expected):
 def test_bad_variants_raise(text):
     with pytest.raises(EmrError):
         parse_variant(text)
+
+
+@pytest.mark.parametrize("preset", sorted(SIZES))
+def test_the_benchmark_sizes_are_the_presets_training_sizes(preset):
+    data = train_preset(preset).data
+    assert SIZES[preset] == (data.resize_wh, data.crop_wh)
