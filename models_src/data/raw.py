@@ -12,12 +12,19 @@ intrinsics, baseline, ``has_stereo``), so they can be concatenated in one loader
   ``emr infer`` does) with intrinsics given by the caller; it has no right view, so
   ``has_stereo`` is False and the stereo loss skips these samples.
 
+With ``exact=True`` a :class:`KittiRawDataset` of an ``emr synth raw --exact`` tree also yields
+the exact ground truth of each pair as training targets (:mod:`models_src.data.exact_gt`;
+such a sample is never time-swapped, and a flipped one is monocular). ``with_targets`` makes a
+dataset without ground truth yield zero targets (``has_gt`` False), so that it can share a
+loader with one that has them.
+
 Augmentation is drawn from ``sample_rng(seed, epoch, index)``; call ``set_epoch`` at the start
 of every epoch (as with ``DistributedSampler``) to get new draws.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 from typing import Sequence
@@ -30,7 +37,8 @@ from emr_infer.geometry.camera import Intrinsics
 from emr_infer.images import open_source
 from emr_infer.kitti.datasets import KittiRaw, RawFrame, StereoPair, read_split_list
 from models_src.data.augment import AugmentConfig, sample_params
-from models_src.data.sample import build_sample, read_rgb, sample_rng
+from models_src.data.exact_gt import EXACT_FLAG, augment_targets, exact_path, read_targets
+from models_src.data.sample import build_sample, pack_targets, read_rgb, sample_rng
 
 
 def all_frames(raw: KittiRaw) -> list[RawFrame]:
@@ -45,10 +53,11 @@ def all_frames(raw: KittiRaw) -> list[RawFrame]:
 class _AugmentedDataset(Dataset):
     """Shared epoch/seed handling."""
 
-    def __init__(self, augment: AugmentConfig, seed: int):
+    def __init__(self, augment: AugmentConfig, seed: int, with_targets: bool = False):
         self.augment = augment
         self.seed = seed
         self.epoch = 0
+        self.with_targets = with_targets
 
     def set_epoch(self, epoch: int) -> None:
         """Select the augmentation draws of ``epoch``."""
@@ -56,6 +65,12 @@ class _AugmentedDataset(Dataset):
 
     def _params(self, index: int):
         return sample_params(self.augment, sample_rng(self.seed, self.epoch, index))
+
+    def _no_targets(self, sample: dict[str, object]) -> dict[str, object]:
+        """``sample`` with zero targets when this dataset shares a loader with supervised ones."""
+        if self.with_targets:
+            sample.update(pack_targets(None, self.augment.crop_wh[::-1]))
+        return sample
 
 
 class KittiRawDataset(_AugmentedDataset):
@@ -69,9 +84,12 @@ class KittiRawDataset(_AugmentedDataset):
         seed: base seed of the augmentation draws.
         skip_missing: drop frames whose four images are not all present (a partial download)
             instead of failing; ``self.skipped`` counts them.
+        exact: also yield each pair's exact ground truth (``<drive>/emr_exact``).
+        with_targets: yield target keys (zeros unless ``exact``); default ``exact``.
 
     Raises:
-        EmrError: the root, a drive, an image or a calibration file is missing.
+        EmrError: the root, a drive, an image or a calibration file is missing, or (``exact``)
+            a drive has no ``emr_exact`` folder or lacks a pair's file.
     """
 
     def __init__(
@@ -81,8 +99,11 @@ class KittiRawDataset(_AugmentedDataset):
         augment: AugmentConfig = AugmentConfig(),
         seed: int = 0,
         skip_missing: bool = False,
+        exact: bool = False,
+        with_targets: bool | None = None,
     ):
-        super().__init__(augment, seed)
+        super().__init__(augment, seed, exact if with_targets is None else with_targets)
+        self.exact = exact
         self.raw = KittiRaw(root)
         if frames is None:
             frame_list = all_frames(self.raw)
@@ -106,6 +127,19 @@ class KittiRawDataset(_AugmentedDataset):
             raise EmrError(f"no KITTI raw stereo pairs found under {self.raw.root}")
         for date in sorted(set(self.dates)):
             self.raw.calib(date)  # fail early on a missing calibration
+        if exact:
+            self._check_exact()
+
+    def _check_exact(self) -> None:
+        """Fail at start-up, in one line, when a pair has no exact ground-truth file."""
+        for pair in self.pairs:
+            path = exact_path(pair.left_t)
+            if not path.parent.is_dir():
+                raise EmrError(f"no exact ground truth for supervised training: {path.parent} is "
+                               f"missing (write it with `emr synth raw {EXACT_FLAG}`)")
+            if not path.is_file():
+                raise EmrError(f"exact ground-truth file {path} is missing (write the tree with "
+                               f"`emr synth raw {EXACT_FLAG}`)")
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -118,7 +152,19 @@ class KittiRawDataset(_AugmentedDataset):
             "right1": read_rgb(pair.right_t),
             "right2": read_rgb(pair.right_t1),
         }
-        return build_sample(views, calib.intrinsics(2), calib.baseline, self._params(index), self.augment, pair.key)
+        params = self._params(index)
+        if not self.exact:
+            return self._no_targets(build_sample(views, calib.intrinsics(2), calib.baseline, params,
+                                                 self.augment, pair.key))
+        params = dataclasses.replace(params, time_swap=False)
+        if params.flip:
+            views.update(right1=None, right2=None)
+        targets = read_targets(exact_path(pair.left_t), views["left1"].shape[:2])
+        sample = build_sample(views, calib.intrinsics(2), calib.baseline, params, self.augment, pair.key)
+        crop = augment_targets(targets, self.augment.resize_wh, params.flip, params.crop_xy,
+                               self.augment.crop_wh)
+        sample.update(pack_targets(crop, self.augment.crop_wh[::-1]))
+        return sample
 
 
 class MonocularFolderDataset(_AugmentedDataset):
@@ -129,6 +175,7 @@ class MonocularFolderDataset(_AugmentedDataset):
         intrinsics: of the frames at their stored size.
         augment, seed: as for :class:`KittiRawDataset`.
         baseline: the metric baseline of the depth unit (the stereo data's; KITTI's default).
+        with_targets: yield zero target keys (``has_gt`` False) for a supervised run's loader.
 
     Raises:
         EmrError: the folder is missing or holds fewer than two frames.
@@ -141,8 +188,9 @@ class MonocularFolderDataset(_AugmentedDataset):
         augment: AugmentConfig = AugmentConfig(),
         seed: int = 0,
         baseline: float = KITTI_BASELINE,
+        with_targets: bool = False,
     ):
-        super().__init__(augment, seed)
+        super().__init__(augment, seed, with_targets)
         folder = Path(folder)
         if not folder.is_dir():
             raise EmrError(f"frame folder not found: {folder}")
@@ -157,4 +205,5 @@ class MonocularFolderDataset(_AugmentedDataset):
     def __getitem__(self, index: int) -> dict[str, object]:
         first, second, key = self.frames[index]
         views = {"left1": read_rgb(first), "left2": read_rgb(second), "right1": None, "right2": None}
-        return build_sample(views, self.intrinsics, self.baseline, self._params(index), self.augment, key)
+        return self._no_targets(build_sample(views, self.intrinsics, self.baseline, self._params(index),
+                                             self.augment, key))

@@ -11,6 +11,12 @@ Keys (C = 3, crop h x w = ``crop_wh``, uncropped H x W = ``resize_wh``):
 - ``offset``: (2,) float32 crop offset (x0, y0) in the uncropped image.
 - ``baseline``: () float32 metres; ``has_stereo``: () bool; ``key``: str naming frame t.
 - ``flipped``, ``time_swapped``: () bool, the augmentation draw (for logging and tests).
+
+Samples of a run with supervision (:mod:`models_src.data.exact_gt`) also hold the targets,
+all on the crop of frame t's left view (zeros with ``has_gt`` False where a sample has none):
+``gt_depth1``, ``gt_depth2`` (h, w) metres (0 = sky); ``gt_flow`` (2, h, w) pixels and
+``gt_flow_valid`` (h, w) bool; ``gt_twist`` (6, h, w) [tau, phi]; ``gt_static`` (h, w) bool;
+``gt_ego`` (4, 4) float32; ``has_gt`` () bool.
 """
 
 from __future__ import annotations
@@ -32,6 +38,28 @@ def sample_rng(seed: int, epoch: int, index: int) -> np.random.Generator:
     """The generator of one sample: a pure function of (seed, epoch, index), so any worker
     layout and a resumed run draw the same augmentation."""
     return np.random.default_rng([seed, epoch, index])
+
+
+#: The target keys of a supervised sample (see the module docstring).
+TARGET_KEYS = ("gt_depth1", "gt_depth2", "gt_flow", "gt_flow_valid", "gt_twist", "gt_static",
+               "gt_ego", "has_gt")
+
+
+def pack_targets(targets: dict[str, np.ndarray] | None, crop_hw: tuple[int, int]) -> dict[str, torch.Tensor]:
+    """The ``gt_*`` tensors of augmented targets (``augment_targets``), or zeros for None."""
+    if targets is None:
+        h, w = crop_hw
+        zeros = {"depth1": np.zeros((h, w), np.float32), "depth2": np.zeros((h, w), np.float32),
+                 "flow": np.zeros((h, w, 2), np.float32), "flow_valid": np.zeros((h, w), bool),
+                 "twist": np.zeros((h, w, 6), np.float32), "static": np.zeros((h, w), bool),
+                 "T_ego": np.eye(4)}
+        return {**pack_targets(zeros, crop_hw), "has_gt": torch.tensor(False)}
+    packed = {f"gt_{name}": torch.from_numpy(np.ascontiguousarray(targets[name]))
+              for name in ("depth1", "depth2", "flow_valid", "static")}
+    packed["gt_flow"] = torch.from_numpy(np.ascontiguousarray(targets["flow"].transpose(2, 0, 1)))
+    packed["gt_twist"] = torch.from_numpy(np.ascontiguousarray(targets["twist"].transpose(2, 0, 1)))
+    packed["gt_ego"] = torch.tensor(targets["T_ego"], dtype=torch.float32)
+    return {**packed, "has_gt": torch.tensor(True)}
 
 
 def _chw(image: np.ndarray | None, like: np.ndarray) -> torch.Tensor:

@@ -5,6 +5,11 @@ Paper (Jiang & Okutomi, ICCV 2023; DESIGN.md section 6):
 ``[l_g, l_s, l_c, l_m] = [0.1, 0.1, 0.1, 0.1]``; L_d from SDFA-Net (L1 weight 1, disparity
 smoothness 0.0008 raw / 0.0016 fine).
 
+Supervised terms (``sup_*``, not in the paper): stage 0 trains on the exact ground truth of
+synthetic pairs with them (:mod:`models_src.losses.supervised`), and stages 1-2 add them,
+scaled by ``sup_mix``, for the samples that have ground truth; ``sup_mix = 0`` (the default)
+is the paper's objective.
+
 Ablation switches (paper Table 1): ``emr`` (the ego photometric term L_p_ego, the motion
 consistency L_c and the mask regularisation L_m), ``mrl`` (L_m alone), ``gd`` (gradient
 detachment of depth in intermediate iterations), ``ivs`` (full-image warping).
@@ -19,7 +24,9 @@ from models_src.losses import masks
 from models_src.losses.photometric import PADDINGS
 from models_src.losses.smoothness import EDGE_BETA
 
-_WEIGHTS = ("l_st", "l_sd", "l_sf", "l_g", "l_s", "l_c", "l_m", "l_d", "l_d_smooth", "l_d_smooth_fine")
+_WEIGHTS = ("l_st", "l_sd", "l_sf", "l_g", "l_s", "l_c", "l_m", "l_d", "l_d_smooth", "l_d_smooth_fine",
+            "sup_disp", "sup_disp_ce", "sup_flow", "sup_twist_t", "sup_twist_r", "sup_rigidity",
+            "sup_ego_t", "sup_ego_r", "sup_mix")
 
 
 @dataclass(frozen=True)
@@ -46,6 +53,13 @@ class LossConfig:
             applies L_d to it (``d_raw``, ``d_smooth_raw``), with the distilled path on flipped
             features, as stage 1 always does; False runs only the distilled path exactly as at
             inference (one decoder pass less).
+        sup_disp: L1 of disparity (pixels) against the ground truth, both frames, every depth
+            output. sup_disp_ce: cross-entropy of the bin head against the two-bin target.
+        sup_flow: RAFT's flow sequence loss. sup_twist_t, sup_twist_r: translation (per metre)
+            and rotation (per radian) error of the SE3 field, per pixel. sup_rigidity: BCE of
+            M_r against the static mask. sup_ego_t, sup_ego_r: T_ego's translation and rotation
+            error. sup_gamma: the sequence weight gamma^(N - i) of the per-iteration terms.
+        sup_mix: scale of all supervised terms in stages 1 and 2 (0 = the paper).
     """
 
     alpha: float = 0.15
@@ -74,6 +88,16 @@ class LossConfig:
     dipe_up: float = masks.DIPE_UP
     dipe_identity: bool = True
     stage2_teacher: bool = True
+    sup_disp: float = 1.0
+    sup_disp_ce: float = 0.1
+    sup_flow: float = 1.0
+    sup_twist_t: float = 1.0
+    sup_twist_r: float = 10.0
+    sup_rigidity: float = 0.5
+    sup_ego_t: float = 1.0
+    sup_ego_r: float = 10.0
+    sup_gamma: float = 0.8
+    sup_mix: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.alpha <= 1.0:
@@ -85,6 +109,8 @@ class LossConfig:
             raise ValueError(f"loss weights must be >= 0, got negative {negative}")
         if self.ssim_padding not in PADDINGS:
             raise ValueError(f"ssim_padding must be one of {PADDINGS}, got {self.ssim_padding!r}")
+        if not 0.0 < self.sup_gamma <= 1.0:
+            raise ValueError(f"sup_gamma must lie in (0, 1], got {self.sup_gamma}")
         if not self.dipe_low < self.dipe_up:
             raise ValueError(f"need dipe_low < dipe_up, got {self.dipe_low}, {self.dipe_up}")
 

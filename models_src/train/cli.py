@@ -1,4 +1,4 @@
-"""``emr train``: self-supervised training of an EMR-MSF model (needs the ``[train]`` extra).
+"""``emr train``: training of an EMR-MSF model (needs the ``[train]`` extra).
 
 Parses the options into a :class:`models_src.train.config.TrainConfig` and calls
 :func:`models_src.train.trainer.train`; no maths here. This module imports only click and the
@@ -10,6 +10,8 @@ Examples::
     emr train --config compact --data RAW_ROOT --out runs/compact
     emr train --config paper --data KITTI_RAW --split kitti_train.txt --val-data KITTI_2015 --out runs/paper
     emr train --out runs/compact --resume
+    emr train --data SYNTH_EXACT --stage 0,2 --sup-mix 0.1 --out runs/warm   # supervised warm start
+    emr train --data SYNTH_EXACT --stage all --time-limit 8m --out runs/gpu
     torchrun --nproc-per-node 4 -m emr_infer.cli train --config paper --data KITTI_RAW --out runs/p
 """
 
@@ -33,7 +35,9 @@ RECIPES: dict[str, dict[str, Any]] = {
     "fast": {"iters": 4, "loss": {"stage2_teacher": False}},
 }
 #: Options a resumed run may set (everything else comes from the checkpoint).
-RESUME_OPTIONS = {"out", "resume", "max_steps", "quiet"}
+RESUME_OPTIONS = {"out", "resume", "max_steps", "time_limit", "quiet"}
+#: Names of stage selections besides comma lists ("1,2").
+STAGE_NAMES = {"both": (1, 2), "all": (0, 1, 2)}
 ABLATIONS = ("emr", "mrl", "gd", "ivs")
 
 
@@ -44,14 +48,49 @@ def _require_torch() -> None:
         raise EmrError("emr train needs torch: pip install 'emr[train]'") from None
 
 
-def parse_epochs(text: str, stages: tuple[int, ...]) -> tuple[int, int] | None:
-    """``"N"`` (every selected stage) or ``"N1,N2"`` (stage 1, stage 2) -> per-stage epochs."""
+def parse_stages(text: str) -> tuple[int, ...]:
+    """``"0"``, ``"1,2"``, ``"0,2"``, ``"both"`` (1,2) or ``"all"`` (0,1,2) -> the stages, in order."""
+    if text.strip().lower() in STAGE_NAMES:
+        return STAGE_NAMES[text.strip().lower()]
     parts = [p.strip() for p in text.split(",")]
-    if not all(p.isdigit() for p in parts) or len(parts) not in (1, 2):
-        raise EmrError(f"--epochs expects N or N1,N2 (non-negative integers); got {text!r}")
-    if len(parts) == 2:
-        return int(parts[0]), int(parts[1])
-    return int(parts[0]) if 1 in stages else 0, int(parts[0]) if 2 in stages else 0
+    if not all(p in ("0", "1", "2") for p in parts):
+        raise EmrError(f"--stage expects stages 0, 1, 2 as a comma list (e.g. 0,2), 'both' or "
+                       f"'all'; got {text!r}")
+    stages = tuple(int(p) for p in parts)
+    if list(stages) != sorted(set(stages)):
+        raise EmrError(f"--stage lists each stage once, in increasing order; got {text!r}")
+    return stages
+
+
+def parse_epochs(text: str, stages: tuple[int, ...]) -> dict[int, int]:
+    """Epochs per stage: ``"N"`` (every selected stage), one count per selected stage in order
+    (``--stage 0,2 --epochs 5,10``), or ``"N1,N2"`` (stage 1, stage 2) without stage 0."""
+    parts = [p.strip() for p in text.split(",")]
+    if not all(p.isdigit() for p in parts):
+        raise EmrError(f"--epochs expects N or one count per stage (non-negative integers); got {text!r}")
+    counts = [int(p) for p in parts]
+    if len(counts) == 1:
+        return {stage: counts[0] for stage in stages}
+    if len(counts) == len(stages):
+        return dict(zip(stages, counts))
+    if len(counts) == 2 and 0 not in stages:
+        return {1: counts[0], 2: counts[1]}
+    raise EmrError(f"--epochs gives {len(counts)} counts for the stages {list(stages)}; give one "
+                   f"count, or one per stage")
+
+
+def parse_duration(text: str) -> float:
+    """``"90"`` / ``"90s"``, ``"8m"``, ``"1.5h"`` -> seconds (> 0)."""
+    value, unit = text.strip().lower(), 1.0
+    if value[-1:] in ("s", "m", "h"):
+        value, unit = value[:-1], {"s": 1.0, "m": 60.0, "h": 3600.0}[value[-1]]
+    try:
+        seconds = float(value) * unit
+    except ValueError:
+        seconds = -1.0
+    if not seconds > 0 or seconds == float("inf"):
+        raise EmrError(f"--time-limit expects a duration such as 90s, 8m or 1.5h; got {text!r}")
+    return seconds
 
 
 def parse_size(text: str, option: str) -> tuple[int, int]:
@@ -62,22 +101,48 @@ def parse_size(text: str, option: str) -> tuple[int, int]:
     return int(width), int(height)
 
 
+def parse_loss_settings(items: tuple[str, ...]) -> dict[str, float]:
+    """``("sup_flow=0", "l_g=0.2")`` -> {name: value} for numeric ``LossConfig`` fields."""
+    from models_src.losses.config import LossConfig
+
+    numeric = {f.name for f in dataclasses.fields(LossConfig) if f.type in ("float", float)}
+    settings = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or name not in numeric:
+            raise EmrError(f"--loss expects NAME=VALUE with NAME one of the numeric loss settings "
+                           f"({', '.join(sorted(numeric))}); got {item!r}")
+        try:
+            settings[name] = float(value)
+        except ValueError:
+            raise EmrError(f"--loss {name}: {value!r} is not a number") from None
+    return settings
+
+
 def build_config(options: dict[str, Any]):
     """The :class:`TrainConfig` of the command-line options (torch must be importable)."""
     from emr_infer.cli.infer_cmd import parse_intrinsics
     from models_src.train.config import train_preset
 
     base = train_preset(options["config"])
-    stages = {"1": (1,), "2": (2,), "both": (1, 2)}[options["stage"]]
+    stages = parse_stages(options["stage"])
     schedule = dataclasses.replace(base.schedule, stages=stages)
-    for key in ("batch_size", "max_steps", "lr"):
+    for key in ("batch_size", "max_steps", "lr", "stage0_lr"):
         if options[key] is not None:
             schedule = dataclasses.replace(schedule, **{key: options[key]})
     if options["epochs"]:
-        schedule = dataclasses.replace(schedule, stage_epochs=parse_epochs(options["epochs"], stages))
+        counts = parse_epochs(options["epochs"], stages)
+        schedule = dataclasses.replace(
+            schedule, stage0_epochs=counts.get(0, schedule.stage0_epochs),
+            stage_epochs=(counts.get(1, 0 if 1 not in stages else schedule.stage_epochs[0]),
+                          counts.get(2, 0 if 2 not in stages else schedule.stage_epochs[1])))
     intrinsics = options["real_intrinsics"]
+    settings = {"sup_mix": options["sup_mix"] or 0.0, **parse_loss_settings(options["loss"])}
+    sup_mix = settings["sup_mix"]
     data = dataclasses.replace(
         base.data, raw_root=options["data"], split=options["split"],
+        exact_gt=0 in stages or sup_mix > 0, real_ratio=options["real_ratio"],
         real_frames=tuple(options["real_frames"]), val_root=options["val_data"],
         real_intrinsics=tuple(parse_intrinsics(intrinsics).as_array().tolist()) if intrinsics else None)
     if options["workers"] is not None:
@@ -92,6 +157,7 @@ def build_config(options: dict[str, Any]):
         options = {**options, "iters": recipe["iters"]}
     if options["alpha"] is not None:
         loss = dataclasses.replace(loss, alpha=options["alpha"])
+    loss = dataclasses.replace(loss, **settings)
     fields = {k: options[k] for k in ("iters", "seed", "log_every", "checkpoint_every")
               if options[k] is not None}
     return dataclasses.replace(base, data=data, schedule=schedule, loss=loss, **fields)
@@ -127,10 +193,24 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
 @click.option("--val-data", type=click.Path(), help="KITTI Scene Flow 2015 style root validated every epoch.")
 @click.option("--resize", help="WxH the frames are resized to (paper 800x240, compact 400x120).")
 @click.option("--crop", help="WxH crop the network sees, multiples of 8 (paper 640x192, compact 320x96).")
-@click.option("--stage", type=click.Choice(["1", "2", "both"]), default="both", show_default=True,
-              help="1: depth network alone; 2: everything (L_total).")
-@click.option("--epochs", help="Epochs: N for every selected stage, or N1,N2 (paper: 20,30).")
+@click.option("--stage", default="1,2", show_default=True,
+              help="Stages in order: 0 supervised warm start on exact synthetic ground truth (not "
+                   "in the paper), 1 depth network alone, 2 everything (L_total); a comma list "
+                   "(0,2), 'both' = 1,2 (the paper) or 'all' = 0,1,2.")
+@click.option("--epochs", help="Epochs: N for every selected stage, or one count per stage "
+                               "(paper: 20,30; stage 0 default 10).")
 @click.option("--max-steps", type=click.IntRange(min=1), help="Stop after this many steps in total.")
+@click.option("--time-limit", help="Stop cleanly (both checkpoints written) after this much wall "
+                                   "clock: 90s, 8m, 1.5h; --resume continues.")
+@click.option("--stage0-lr", type=click.FloatRange(min=0, min_open=True),
+              help="Constant learning rate of stage 0 (2e-4).")
+@click.option("--sup-mix", type=click.FloatRange(min=0),
+              help="Weight of the supervised terms in stages 1-2 for samples with exact ground "
+                   "truth (0 = the paper).")
+@click.option("--loss", multiple=True, metavar="NAME=VALUE",
+              help="Set a loss weight (repeatable), e.g. sup_twist_r=0 to switch a term off.")
+@click.option("--real-ratio", type=click.FloatRange(0, 1),
+              help="Fraction of each epoch drawn from --real-frames (default: by size).")
 @click.option("--batch-size", type=click.IntRange(min=1), help="Samples per step per process.")
 @click.option("--iters", type=click.IntRange(min=1), help="Refinement iterations N (default 12).")
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), help="Base learning rate (1e-4).")
@@ -152,20 +232,22 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def train_cmd(ctx: click.Context, **options: Any) -> None:
-    """Train EMR-MSF without labels (stereo + temporal self-supervision)."""
+    """Train EMR-MSF: self-supervised (stereo + temporal, stages 1-2), after an optional
+    supervised warm start on exact synthetic ground truth (stage 0)."""
     _require_torch()
     out, resume = options["out"], options["resume"]
     _check_out(out, resume, ctx)
     from models_src.train.trainer import train
 
     config = None
+    limit = parse_duration(options["time_limit"]) if options["time_limit"] else None
     if not resume:
         try:
             config = build_config(options)
         except ValueError as err:
             raise EmrError(f"invalid training options: {err}") from None
     result = train(config, out, resume=resume, init=options["init"],
-                   max_steps=options["max_steps"] if resume else None,
+                   max_steps=options["max_steps"] if resume else None, time_limit=limit,
                    progress=not options["quiet"])
     loss = result.last_record.get("loss")
     summary = f", last loss {loss:.4f}" if loss is not None else ""

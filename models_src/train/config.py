@@ -3,6 +3,12 @@
 A run is fully described by its :class:`TrainConfig` (model, losses, data, schedule, seed); the
 resolved config is stored in every checkpoint, so ``--resume`` continues the same run.
 
+Stage 0 (not in the paper) is a supervised warm start on the exact ground truth of synthetic
+pairs (``data.exact_gt``); when it runs it comes first, for ``stage0_epochs`` epochs at the
+constant rate ``stage0_lr``, and the paper's epochs below are counted from its end (global
+epoch ``stage0_epochs`` is then stage 1's first). A run without stage 0 numbers its epochs
+exactly as the paper's schedule.
+
 Schedule (EMR-MSF, DESIGN.md section 6). Two stages: stage 1 trains the depth network alone
 on ``L_d + l_s l_sd L_s,d`` (20 epochs in the paper), stage 2 trains everything on ``L_total``
 (30 epochs). Epochs are counted **globally over both stages**: stage 1 is global epochs
@@ -31,7 +37,7 @@ from models_src.losses.config import LossConfig
 
 #: Version of the training-config schema stored in checkpoints.
 TRAIN_CONFIG_VERSION = 1
-STAGES = (1, 2)
+STAGES = (0, 1, 2)
 
 
 @dataclass(frozen=True)
@@ -48,6 +54,11 @@ class DataConfig:
         resize_wh, crop_wh: (W, H) of the resized frame and of the network's crop.
         workers: DataLoader worker processes per rank.
         skip_missing: drop split-list frames whose images are missing (partial download).
+        exact_gt: read the exact ground truth of every ``raw_root`` pair (an ``emr synth raw
+            --exact`` tree) for stage 0 and the mixed supervised term.
+        real_ratio: the fraction of each epoch's samples drawn from ``real_frames`` (the rest
+            from ``raw_root``), or None for every sample once per epoch (the parts' sizes
+            decide the mix).
     """
 
     raw_root: str | None = None
@@ -59,6 +70,8 @@ class DataConfig:
     crop_wh: tuple[int, int] = (640, 192)
     workers: int = 2
     skip_missing: bool = False
+    exact_gt: bool = False
+    real_ratio: float | None = None
 
     def __post_init__(self) -> None:
         if any(c % 8 for c in self.crop_wh):
@@ -67,6 +80,13 @@ class DataConfig:
             raise ValueError(f"crop {self.crop_wh} must fit in the resized size {self.resize_wh}")
         if self.real_frames and self.real_intrinsics is None:
             raise ValueError("real_frames need real_intrinsics (fx, fy, cx, cy)")
+        if self.real_ratio is not None:
+            if not 0.0 <= self.real_ratio <= 1.0:
+                raise ValueError(f"real_ratio must lie in [0, 1], got {self.real_ratio}")
+            if not (self.real_frames and self.raw_root):
+                raise ValueError("real_ratio mixes real_frames with raw_root: give both")
+        if self.exact_gt and self.raw_root is None:
+            raise ValueError("exact_gt reads the ground truth of raw_root: give one")
 
 
 @dataclass(frozen=True)
@@ -74,16 +94,20 @@ class ScheduleConfig:
     """Stages, epochs, optimiser and step limits (see the module docstring for the rules).
 
     Attributes:
-        stages: which stages run, in order: (1,), (2,) or (1, 2).
+        stages: which stages run, in increasing order, e.g. (1, 2) (the paper), (0,), (0, 2)
+            or (0, 1, 2).
         stage_epochs: epochs of stage 1 and of stage 2.
+        stage0_epochs, stage0_lr: epochs and (constant) learning rate of stage 0.
         lr, lr_milestones, lr_gamma: base rate, global epochs where it is multiplied by gamma.
         betas: Adam's (beta1, beta2).
         batch_size: samples per step per rank.
         max_steps: stop after this many optimiser steps in total (smoke runs), or None.
     """
 
-    stages: tuple[int, ...] = STAGES
+    stages: tuple[int, ...] = (1, 2)
     stage_epochs: tuple[int, int] = (20, 30)
+    stage0_epochs: int = 10
+    stage0_lr: float = 2e-4
     lr: float = 1e-4
     lr_milestones: tuple[int, ...] = (20, 25, 30, 40)
     lr_gamma: float = 0.5
@@ -92,10 +116,15 @@ class ScheduleConfig:
     max_steps: int | None = None
 
     def __post_init__(self) -> None:
-        if self.stages not in ((1,), (2,), (1, 2)):
-            raise ValueError(f"stages must be (1,), (2,) or (1, 2), got {self.stages}")
-        if len(self.stage_epochs) != 2 or min(self.stage_epochs) < 0:
-            raise ValueError(f"stage_epochs must be two counts >= 0, got {self.stage_epochs}")
+        if (not self.stages or any(s not in STAGES for s in self.stages)
+                or list(self.stages) != sorted(set(self.stages))):
+            raise ValueError(f"stages must be distinct stages of {STAGES} in increasing order, "
+                             f"got {self.stages}")
+        if len(self.stage_epochs) != 2 or min(self.stage_epochs) < 0 or self.stage0_epochs < 0:
+            raise ValueError(f"stage_epochs must be two counts >= 0 (and stage0_epochs >= 0), "
+                             f"got {self.stage_epochs}, {self.stage0_epochs}")
+        if self.stage0_lr <= 0:
+            raise ValueError(f"stage0_lr must be > 0, got {self.stage0_lr}")
         if self.batch_size < 1 or self.lr <= 0 or not 0 < self.lr_gamma <= 1:
             raise ValueError("need batch_size >= 1, lr > 0 and 0 < lr_gamma <= 1")
         if self.max_steps is not None and self.max_steps < 1:
@@ -148,10 +177,16 @@ def train_preset(name: str) -> TrainConfig:
     return TrainConfig(model=model, data=DataConfig(resize_wh=sizes[0], crop_wh=sizes[1]))
 
 
+def paper_offset(schedule: ScheduleConfig) -> int:
+    """Global epoch of the paper's epoch 0 (stage 1's first): ``stage0_epochs`` if stage 0 runs."""
+    return schedule.stage0_epochs if 0 in schedule.stages else 0
+
+
 def stage_plan(schedule: ScheduleConfig) -> list[tuple[int, int, int]]:
     """(stage, first global epoch, epochs) of every stage that runs, in order."""
-    plan, start = [], 0
-    for stage, epochs in zip(STAGES, schedule.stage_epochs):
+    plan = [(0, 0, schedule.stage0_epochs)] if 0 in schedule.stages else []
+    start = paper_offset(schedule)
+    for stage, epochs in zip((1, 2), schedule.stage_epochs):
         if stage in schedule.stages:
             plan.append((stage, start, epochs))
         start += epochs
@@ -159,8 +194,12 @@ def stage_plan(schedule: ScheduleConfig) -> list[tuple[int, int, int]]:
 
 
 def learning_rate(schedule: ScheduleConfig, global_epoch: int) -> float:
-    """``lr * lr_gamma^k``, k = number of milestones <= ``global_epoch``."""
-    passed = sum(global_epoch >= m for m in schedule.lr_milestones)
+    """``stage0_lr`` in stage 0's epochs; else ``lr * lr_gamma^k``, k = number of milestones
+    <= the paper's epoch (``global_epoch`` minus :func:`paper_offset`)."""
+    epoch = global_epoch - paper_offset(schedule)
+    if epoch < 0:
+        return schedule.stage0_lr
+    passed = sum(epoch >= m for m in schedule.lr_milestones)
     return schedule.lr * schedule.lr_gamma ** passed
 
 

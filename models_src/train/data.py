@@ -5,6 +5,11 @@ dataset with a generator seeded by ``seed + epoch`` (as ``DistributedSampler``) 
 sample draws its augmentation from ``sample_rng(seed, epoch, index)``. A run resumed at
 (epoch, batch b) therefore skips the first ``b * batch_size`` indices of this rank's share of
 the epoch and sees exactly the batches the uninterrupted run would have seen.
+
+With ``DataConfig.real_ratio`` the epoch (as long as the whole data set) is drawn as
+``round(ratio * len)`` real monocular samples and the rest raw (synthetic or KITTI) samples,
+each part cycled through its own permutations, then shuffled -- all from the generator seeded
+by ``seed + epoch``, so it resumes the same way.
 """
 
 from __future__ import annotations
@@ -49,9 +54,11 @@ def build_dataset(cfg: DataConfig, seed: int) -> Dataset:
     parts: list[Dataset] = []
     if cfg.raw_root is not None:
         frames = cfg.split if cfg.split is not None else raw_frames(cfg.raw_root)
-        parts.append(KittiRawDataset(cfg.raw_root, frames, augment, seed, cfg.skip_missing))
+        parts.append(KittiRawDataset(cfg.raw_root, frames, augment, seed, cfg.skip_missing,
+                                     exact=cfg.exact_gt))
     for folder in cfg.real_frames:
-        parts.append(MonocularFolderDataset(folder, Intrinsics(*cfg.real_intrinsics), augment, seed))
+        parts.append(MonocularFolderDataset(folder, Intrinsics(*cfg.real_intrinsics), augment, seed,
+                                            with_targets=cfg.exact_gt))
     if not parts:
         raise EmrError("no training data: give a raw root (--data) or --real-frames")
     return parts[0] if len(parts) == 1 else ConcatDataset(parts)
@@ -63,11 +70,21 @@ def set_epoch(dataset: Dataset, epoch: int) -> None:
         part.set_epoch(epoch)
 
 
+def sampler_for(dataset: Dataset, cfg: DataConfig, num_replicas: int, rank: int,
+                seed: int) -> "ResumableSampler":
+    """The run's sampler: every sample once an epoch, or the ``real_ratio`` mix."""
+    if cfg.real_ratio is None:
+        return ResumableSampler(dataset, num_replicas, rank, seed)
+    return ResumableSampler(dataset, num_replicas, rank, seed, cfg.real_ratio,
+                            len(getattr(dataset, "datasets", [dataset])[0]))
+
+
 def describe(dataset: Dataset, cfg: DataConfig) -> dict[str, Any]:
     """JSON-able description of the training data for the checkpoint's training info."""
     parts = getattr(dataset, "datasets", [dataset])
     return {
         "raw_root": cfg.raw_root, "split": cfg.split, "real_frames": list(cfg.real_frames),
+        "exact_gt": cfg.exact_gt, "real_ratio": cfg.real_ratio,
         "samples": len(dataset), "samples_per_part": [len(p) for p in parts],
         "skipped_frames": sum(getattr(p, "skipped", 0) for p in parts),
         "resize_wh": list(cfg.resize_wh), "crop_wh": list(cfg.crop_wh),
@@ -79,12 +96,17 @@ class ResumableSampler(DistributedSampler):
 
     Works without a process group (pass ``num_replicas``/``rank``). ``set_start(n)`` skips the
     first ``n`` indices of this rank's share of the current epoch (once: the next
-    ``set_epoch`` resets it).
+    ``set_epoch`` resets it). ``real_ratio`` (with ``real_start``, the index of the first real
+    sample in the concatenated data set) draws each epoch in that proportion (module docstring).
     """
 
-    def __init__(self, dataset: Dataset, num_replicas: int, rank: int, seed: int) -> None:
+    def __init__(self, dataset: Dataset, num_replicas: int, rank: int, seed: int,
+                 real_ratio: float | None = None, real_start: int | None = None) -> None:
         super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=True, seed=seed)
         self.start = 0
+        if real_ratio is not None and not (real_start and 0 < real_start < len(dataset)):
+            raise ValueError("real_ratio needs both raw and real samples")
+        self.real_ratio, self.real_start = real_ratio, real_start
 
     def set_epoch(self, epoch: int) -> None:
         super().set_epoch(epoch)
@@ -94,8 +116,25 @@ class ResumableSampler(DistributedSampler):
         """Skip the first ``start`` indices of this epoch's share."""
         self.start = int(start)
 
+    def _mixed_order(self) -> list[int]:
+        """This epoch's indices for every rank, ``real_ratio`` of them real (then padded)."""
+        generator = torch.Generator().manual_seed(self.seed + self.epoch)
+        total = len(self.dataset)
+        n_real = round(self.real_ratio * total)
+
+        def cycled(first: int, end: int, count: int) -> torch.Tensor:
+            rounds = -(-count // (end - first)) if count else 0
+            order = [torch.randperm(end - first, generator=generator) + first for _ in range(rounds)]
+            return torch.cat(order)[:count] if order else torch.zeros(0, dtype=torch.long)
+
+        picked = torch.cat([cycled(0, self.real_start, total - n_real),
+                            cycled(self.real_start, total, n_real)])
+        indices = picked[torch.randperm(total, generator=generator)].tolist()
+        indices += indices[:self.total_size - len(indices)]
+        return indices[self.rank:self.total_size:self.num_replicas]
+
     def __iter__(self) -> Iterator[int]:
-        indices = list(super().__iter__())
+        indices = list(super().__iter__()) if self.real_ratio is None else self._mixed_order()
         return iter(indices[self.start:])
 
     def __len__(self) -> int:

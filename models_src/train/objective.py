@@ -1,5 +1,13 @@
 """The training objective: a batch in, the stage's loss out (model outputs -> loss inputs).
 
+Stage 0 (supervised warm start, not in the paper) runs the whole model in train mode, without
+the backward direction, on samples with exact ground truth and returns the weighted sum of the
+supervised terms of :mod:`models_src.losses.supervised`: disparity L1 and bin cross-entropy of
+both frames and every depth output, the flow sequence loss, the SE3 field's and T_ego's
+translation/rotation errors and the rigidity BCE (``loss.sup_*``). With ``loss.sup_mix > 0``,
+stages 1 and 2 add the same terms (stage 1: the depth ones) scaled by ``sup_mix`` for the
+samples of the batch that have ground truth (``has_gt``).
+
 Stage 1 (depth network alone) runs only the depth network, on frames t and t+1 batched, and
 returns ``L_d + l_s l_sd L_s,d``. Stage 2 runs the whole model in train mode with the backward
 direction (for the occlusion mask M_noc) and returns ``L_total``:
@@ -33,6 +41,8 @@ from typing import Mapping
 import torch
 from torch import nn
 
+from models_src.data.sample import TARGET_KEYS
+from models_src.losses import supervised as sup
 from models_src.losses.config import LossConfig
 from models_src.losses.emr import (IterationOutputs, LossResult, TemporalInputs, depth_loss,
                                    temporal_loss)
@@ -43,6 +53,11 @@ from models_src.nets.depth import DepthVolume, disparity_to_depth
 #: Batch keys holding tensors (everything but ``key``).
 TENSOR_KEYS = ("left1", "left2", "right1", "right2", "full_left1", "full_left2", "full_right1",
                "full_right2", "intrinsics", "full_intrinsics", "offset", "baseline", "has_stereo")
+
+
+def batch_tensors(batch: Mapping[str, object]) -> dict[str, torch.Tensor]:
+    """The tensors of a collated batch the objective reads (with the targets, when present)."""
+    return {k: batch[k] for k in TENSOR_KEYS + TARGET_KEYS if k in batch}
 
 
 def both_frames(batch: Mapping[str, torch.Tensor], name: str) -> torch.Tensor:
@@ -74,6 +89,75 @@ def stereo_depth_loss(volumes: tuple[DepthVolume, ...], bins: torch.Tensor,
                           offset=offset, has_stereo=stereo, tag="" if index == 0 else "_raw")
         result = part if result is None else result.merge(part)
     return result
+
+
+def _pixel_weight(batch: Mapping[str, torch.Tensor], like: torch.Tensor) -> torch.Tensor:
+    """(B, h, w) 1 on every pixel of the samples with ground truth, 0 elsewhere."""
+    return batch["has_gt"].to(like.dtype)[:, None, None].expand_as(like)
+
+
+def supervised_depth_loss(volumes: tuple[DepthVolume, ...], bins: torch.Tensor,
+                          batch: Mapping[str, torch.Tensor], cfg: LossConfig,
+                          scale: float = 1.0) -> LossResult:
+    """``sup_disp`` and ``sup_disp_ce`` of frames t and t+1 for every depth output.
+
+    Args:
+        volumes: depth volumes of frames t and t+1 batched (2B, K, h, w); the final output
+            first, then the raw (teacher) one if any (terms suffixed ``_raw``).
+        bins: (K,) disparity bins in pixels of the crop.
+        batch: the training batch with its ``gt_*`` targets.
+        scale: multiplies every weight (``sup_mix`` in stages 1-2).
+    """
+    depth = both_frames(batch, "gt_depth")
+    fx = torch.cat([batch["intrinsics"][:, 0]] * 2)
+    target = sup.target_disparity(depth, fx, torch.cat([batch["baseline"]] * 2), bins)
+    weight = _pixel_weight({"has_gt": torch.cat([batch["has_gt"]] * 2)}, depth)
+    weighted, terms = {}, {}
+    for index, volume in enumerate(volumes):
+        tag = "" if index == 0 else "_raw"
+        values = {f"sup_disp{tag}": (cfg.sup_disp, sup.disparity_l1(volume.disparity, target, weight)),
+                  f"sup_disp_ce{tag}": (cfg.sup_disp_ce,
+                                        sup.disparity_bin_ce(volume.logits, target, bins, weight))}
+        for name, (w, value) in values.items():
+            weighted[name] = scale * w * value
+            terms[name] = value.detach()
+    return LossResult(sum(weighted.values()), weighted, terms)
+
+
+def supervised_motion_loss(iterations: tuple[IterationEstimate, ...],
+                           batch: Mapping[str, torch.Tensor], cfg: LossConfig,
+                           scale: float = 1.0) -> LossResult:
+    """The flow, SE3-field, rigidity and T_ego terms over the N iterations of 1 -> 2.
+
+    Logged values are the zeta-free sequence sums (what the weights multiply).
+    """
+    weight = _pixel_weight(batch, batch["gt_depth1"])
+    valid = batch["gt_flow_valid"] & batch["has_gt"][:, None, None]
+    flow = sup.flow_sequence_loss([it.flow.permute(0, 3, 1, 2) for it in iterations],
+                                  batch["gt_flow"], valid, cfg.sup_gamma)
+    twist_t, twist_r = sup.twist_field_loss([it.twist for it in iterations], batch["gt_twist"],
+                                            weight, cfg.sup_gamma)
+    rigidity = sup.rigidity_bce([it.rigidity for it in iterations], batch["gt_static"], weight,
+                                cfg.sup_gamma)
+    ego_t, ego_r = sup.ego_motion_loss([it.ego_motion for it in iterations], batch["gt_ego"],
+                                       batch["has_gt"], cfg.sup_gamma)
+    values = {"sup_flow": (cfg.sup_flow, flow), "sup_twist_t": (cfg.sup_twist_t, twist_t),
+              "sup_twist_r": (cfg.sup_twist_r, twist_r),
+              "sup_rigidity": (cfg.sup_rigidity, rigidity),
+              "sup_ego_t": (cfg.sup_ego_t, ego_t), "sup_ego_r": (cfg.sup_ego_r, ego_r)}
+    weighted = {name: scale * w * value for name, (w, value) in values.items()}
+    return LossResult(sum(weighted.values()), weighted,
+                      {name: value.detach() for name, (_, value) in values.items()})
+
+
+def _require_targets(batch: Mapping[str, torch.Tensor], what: str) -> None:
+    if "has_gt" not in batch:
+        raise ValueError(f"{what} needs samples with exact ground truth (a supervised data set)")
+
+
+def _mixing(batch: Mapping[str, torch.Tensor], cfg: LossConfig) -> bool:
+    """Whether stages 1-2 add the supervised terms to this batch."""
+    return cfg.sup_mix > 0 and "has_gt" in batch
 
 
 def depth_smoothness(depth: torch.Tensor, image: torch.Tensor, cfg: LossConfig) -> LossResult:
@@ -125,7 +209,32 @@ def stage1_loss(model: EMRModel, batch: Mapping[str, torch.Tensor], cfg: LossCon
     depth = disparity_to_depth(volumes.final.disparity, fx, torch.cat([batch["baseline"]] * 2))
     result = stereo_depth_loss((volumes.final, *volumes.teacher), bins, batch, cfg,
                                final_is_fine=model.depth_net.distill)
-    return result.merge(depth_smoothness(depth, images, cfg))
+    result = result.merge(depth_smoothness(depth, images, cfg))
+    if _mixing(batch, cfg):
+        result = result.merge(supervised_depth_loss((volumes.final, *volumes.teacher), bins,
+                                                    batch, cfg, cfg.sup_mix))
+    return result
+
+
+def _batched_volumes(output: EMROutput) -> list[DepthVolume]:
+    """The final and teacher depth volumes of frames t and t+1 batched (2B, ...)."""
+    first, second = output.depth_volumes
+    volumes = [DepthVolume(*(torch.cat([a, b]) for a, b in zip(first.final, second.final)))]
+    volumes += [DepthVolume(*(torch.cat([a, b]) for a, b in zip(t1, t2)))
+                for t1, t2 in zip(first.teacher, second.teacher)]
+    return volumes
+
+
+def stage0_loss(model: EMRModel, batch: Mapping[str, torch.Tensor], cfg: LossConfig,
+                iters: int) -> LossResult:
+    """The supervised warm start: every ``sup_*`` term on the exact ground truth."""
+    _require_targets(batch, "stage 0")
+    output = model(batch["left1"], batch["left2"], batch["intrinsics"], batch["baseline"], iters,
+                   train_mode=True, with_backward=False, gradient_detach=cfg.gd,
+                   depth_teacher=cfg.stage2_teacher)
+    bins = model.depth_net.bins_at(batch["left1"].shape[3])
+    result = supervised_depth_loss(tuple(_batched_volumes(output)), bins, batch, cfg)
+    return result.merge(supervised_motion_loss(output.iterations, batch, cfg))
 
 
 def stage2_loss(model: EMRModel, batch: Mapping[str, torch.Tensor], cfg: LossConfig,
@@ -134,15 +243,15 @@ def stage2_loss(model: EMRModel, batch: Mapping[str, torch.Tensor], cfg: LossCon
     output = model(batch["left1"], batch["left2"], batch["intrinsics"], batch["baseline"], iters,
                    train_mode=True, with_backward=True, gradient_detach=cfg.gd,
                    depth_teacher=cfg.stage2_teacher)
-    first, second = output.depth_volumes
-    volumes = [DepthVolume(*(torch.cat([a, b]) for a, b in zip(first.final, second.final)))]
-    volumes += [DepthVolume(*(torch.cat([a, b]) for a, b in zip(t1, t2)))
-                for t1, t2 in zip(first.teacher, second.teacher)]
+    volumes = tuple(_batched_volumes(output))
     bins = model.depth_net.bins_at(batch["left1"].shape[3])
-    result = stereo_depth_loss(tuple(volumes), bins, batch, cfg,
-                               final_is_fine=model.depth_net.distill)
+    result = stereo_depth_loss(volumes, bins, batch, cfg, final_is_fine=model.depth_net.distill)
     estimates = iteration_outputs(output.iterations, output.backward[0].iterations, cfg)
-    return result.merge(temporal_loss(temporal_inputs(output, batch), estimates, cfg))
+    result = result.merge(temporal_loss(temporal_inputs(output, batch), estimates, cfg))
+    if _mixing(batch, cfg):
+        result = result.merge(supervised_depth_loss(volumes, bins, batch, cfg, cfg.sup_mix))
+        result = result.merge(supervised_motion_loss(output.iterations, batch, cfg, cfg.sup_mix))
+    return result
 
 
 class TrainingObjective(nn.Module):
@@ -162,11 +271,13 @@ class TrainingObjective(nn.Module):
                 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The stage's total loss (scalar) and its terms (detached scalars): each unweighted
         term by name and its contribution to the total as ``w_<name>``."""
-        if stage == 1:
+        if stage == 0:
+            result = stage0_loss(self.model, batch, self.loss, self.iters)
+        elif stage == 1:
             result = stage1_loss(self.model, batch, self.loss)
         elif stage == 2:
             result = stage2_loss(self.model, batch, self.loss, self.iters)
         else:
-            raise ValueError(f"stage must be 1 or 2, got {stage}")
+            raise ValueError(f"stage must be 0, 1 or 2, got {stage}")
         weighted = {f"w_{name}": value.detach() for name, value in result.weighted.items()}
         return result.total, {**result.terms, **weighted}

@@ -8,6 +8,12 @@
 - ``final.pt``: the trained weights in the plain checkpoint format of
   :mod:`export.checkpoint` (config + weights + training info), what ``emr export`` reads.
 
+``time_limit`` (seconds of wall clock, e.g. a GPU lease) stops the run cleanly before the
+first step that would start after it, writing both checkpoints as at the end; a later
+``--resume`` continues it. Every log record holds the step's wall ``seconds`` and its
+``cpu_seconds`` (CPU time of this process, all its threads; the data loader's worker processes
+are not counted, so compare CPU budgets with ``workers = 0``).
+
 ``train(..., resume=True)`` reads ``out_dir/last.pt`` and continues exactly: weights, Adam
 state, step/epoch/batch position and the RNG states are restored, and the sampler skips the
 batches of the current epoch already done (:mod:`models_src.train.data`).
@@ -37,10 +43,10 @@ from export.checkpoint import load_checkpoint, save_checkpoint
 from models_src.config import build_model
 from models_src.config import to_dict as model_to_dict
 from models_src.train.config import TrainConfig, learning_rate, stage_plan, to_dict
-from models_src.train.data import (ResumableSampler, batches_per_epoch, build_dataset, describe,
-                                   make_loader, set_epoch)
+from models_src.train.data import (batches_per_epoch, build_dataset, describe, make_loader,
+                                   sampler_for, set_epoch)
 from models_src.train.log import LOG_NAME, JsonlLog, ProgressBar, drop_after
-from models_src.train.objective import TENSOR_KEYS, TrainingObjective
+from models_src.train.objective import TrainingObjective, batch_tensors
 from models_src.train.state import (Progress, TrainingCheckpoint, load_training_checkpoint,
                                     save_training_checkpoint, set_rng_state)
 from models_src.train.validate import validate
@@ -131,13 +137,16 @@ class Trainer:
         resume: continue from ``out_dir/last.pt``.
         init: checkpoint whose weights start a fresh run (e.g. stage 1's for stage 2).
         max_steps: override of ``schedule.max_steps`` (also on resume).
+        time_limit: stop after this many seconds of wall clock from the start of :meth:`run`.
         progress: show the rich progress bar (rank 0).
     """
 
     def __init__(self, config: TrainConfig, out_dir: str | Path, *, resume: bool = False,
                  init: str | Path | None = None, max_steps: int | None = None,
-                 progress: bool = False) -> None:
+                 time_limit: float | None = None, progress: bool = False) -> None:
         self.out = Path(out_dir)
+        self.time_limit = time_limit
+        self.deadline: float | None = None
         self.env = init_distributed()
         checkpoint = load_training_checkpoint(self.out / LAST) if resume else None
         config = checkpoint.config if checkpoint else config
@@ -162,8 +171,8 @@ class Trainer:
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.schedule.lr,
                                           betas=config.schedule.betas)
         self.dataset = build_dataset(config.data, config.seed)
-        self.sampler = ResumableSampler(self.dataset, self.env.world_size, self.env.rank,
-                                        config.seed)
+        self.sampler = sampler_for(self.dataset, config.data, self.env.world_size, self.env.rank,
+                                   config.seed)
         self.info_base = {"data": describe(self.dataset, config.data)}
         self.progress = Progress()
         self.resumed = checkpoint is not None
@@ -216,8 +225,8 @@ class Trainer:
 
     def step(self, batch: Mapping[str, Any], stage: int) -> dict[str, float]:
         """One optimiser step; returns the logged values (mean over ranks)."""
-        start = time.perf_counter()
-        tensors = {k: batch[k].to(self.env.device, non_blocking=True) for k in TENSOR_KEYS}
+        start, cpu = time.perf_counter(), time.process_time()
+        tensors = {k: v.to(self.env.device, non_blocking=True) for k, v in batch_tensors(batch).items()}
         self.optimizer.zero_grad(set_to_none=True)
         total, terms = self.objective(tensors, stage)
         if not torch.isfinite(total):
@@ -227,11 +236,14 @@ class Trainer:
         self.optimizer.step()
         values = {"loss": float(total.detach()), **{k: float(v) for k, v in terms.items()}}
         values = mean_over_ranks(values, self.env)
-        return {**values, "seconds": round(time.perf_counter() - start, 4)}
+        return {**values, "seconds": round(time.perf_counter() - start, 4),
+                "cpu_seconds": round(time.process_time() - cpu, 4)}
 
     def run(self) -> TrainResult:
         """Train to the end of the plan (or ``max_steps``); write the final checkpoints."""
         self.out.mkdir(parents=True, exist_ok=True)
+        if self.time_limit is not None:
+            self.deadline = time.monotonic() + self.time_limit
         if self.resumed and self.env.main:
             drop_after(self.out / LOG_NAME, self.progress.step)
         log = JsonlLog(self.out / LOG_NAME) if self.env.main else None
@@ -249,8 +261,18 @@ class Trainer:
         self.save(final=True)
         return TrainResult(self.out / FINAL, self.progress.step, self.last_record)
 
+    def _out_of_time(self) -> bool:
+        """The wall-clock limit has passed (the same answer on every rank)."""
+        late = self.deadline is not None and time.monotonic() >= self.deadline
+        if self.env.world_size > 1:
+            flag = torch.tensor([float(late)], device=self.env.device)
+            dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+            late = bool(flag.item())
+        return late
+
     def _epoch(self, stage: int, epoch: int, log: JsonlLog | None, bar: ProgressBar) -> bool:
-        """Run (the rest of) one global epoch; False when ``max_steps`` stopped the run."""
+        """Run (the rest of) one global epoch; False when ``max_steps`` or the time limit
+        stopped the run."""
         schedule = self.config.schedule
         skip = self.progress.batch if epoch == self.progress.epoch else 0
         self.progress = Progress(self.progress.step, epoch, skip)
@@ -264,6 +286,8 @@ class Trainer:
                              self.config.data.workers, self.config.seed, epoch)
         for index, batch in enumerate(loader, start=skip):
             if schedule.max_steps is not None and self.progress.step >= schedule.max_steps:
+                return False
+            if self._out_of_time():
                 return False
             values = self.step(batch, stage)
             self.progress = Progress(self.progress.step + 1, epoch, index + 1)

@@ -11,7 +11,8 @@ from click.testing import CliRunner
 
 from emr_infer.cli import SUBCOMMANDS, main
 from emr_infer.errors import EmrError
-from models_src.train.cli import build_config, parse_epochs, parse_size
+from models_src.train.cli import (build_config, parse_duration, parse_epochs,
+                                  parse_loss_settings, parse_size, parse_stages)
 from models_src.train.log import LOG_NAME, read_log
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -66,10 +67,70 @@ def test_bad_options_end_in_one_line(raw_root, tmp_path, args, message):
     assert result.exit_code == 2 and message in result.output
 
 
-@pytest.mark.parametrize("text, stages, epochs", [("3", (1, 2), (3, 3)), ("3", (2,), (0, 3)),
-                                                  ("2,5", (1,), (2, 5))])
+@pytest.mark.parametrize("text, stages, epochs", [
+    ("3", (1, 2), {1: 3, 2: 3}), ("3", (2,), {2: 3}), ("2,5", (1,), {1: 2, 2: 5}),
+    ("5,10", (0, 2), {0: 5, 2: 10}), ("1,2,3", (0, 1, 2), {0: 1, 1: 2, 2: 3}), ("4", (0,), {0: 4})])
 def test_parse_epochs(text, stages, epochs):
     assert parse_epochs(text, stages) == epochs
+
+
+@pytest.mark.parametrize("text, stages", [("0", (0,)), ("1,2", (1, 2)), ("0,2", (0, 2)),
+                                          ("both", (1, 2)), ("ALL", (0, 1, 2)), ("2", (2,))])
+def test_parse_stages(text, stages):
+    assert parse_stages(text) == stages
+
+
+@pytest.mark.parametrize("text", ["3", "2,1", "1,1", "", "zero"])
+def test_parse_stages_refuses(text):
+    with pytest.raises(EmrError, match="--stage"):
+        parse_stages(text)
+
+
+def test_epochs_of_the_wrong_count_are_refused():
+    with pytest.raises(EmrError, match="3 counts for the stages"):
+        parse_epochs("1,2,3", (0, 2))
+
+
+@pytest.mark.parametrize("text, seconds", [("90", 90.0), ("90s", 90.0), ("8m", 480.0),
+                                           ("1.5h", 5400.0)])
+def test_parse_duration(text, seconds):
+    assert parse_duration(text) == seconds
+
+
+@pytest.mark.parametrize("text", ["0", "-5m", "m", "8 minutes", "inf"])
+def test_parse_duration_refuses(text):
+    with pytest.raises(EmrError, match="--time-limit expects"):
+        parse_duration(text)
+
+
+def test_stage_0_and_the_mix_read_the_exact_ground_truth(raw_root):
+    config = build_config(_options("--data", str(raw_root), "--stage", "0,2", "--epochs", "3,4",
+                                   "--sup-mix", "0.1"))
+    assert config.schedule.stages == (0, 2) and config.schedule.stage0_epochs == 3
+    assert config.schedule.stage_epochs == (0, 4)
+    assert config.data.exact_gt and config.loss.sup_mix == 0.1
+    paper = build_config(_options("--data", str(raw_root)))
+    assert not paper.data.exact_gt and paper.loss.sup_mix == 0.0 and paper.schedule.stages == (1, 2)
+
+
+def test_loss_settings_switch_terms_and_bad_ones_are_refused(raw_root):
+    config = build_config(_options("--data", str(raw_root), "--stage", "0", "--loss", "sup_twist_r=0",
+                                   "--loss", "l_g=0.25"))
+    assert config.loss.sup_twist_r == 0.0 and config.loss.l_g == 0.25
+    mixed = build_config(_options("--data", str(raw_root), "--loss", "sup_mix=0.2"))
+    assert mixed.loss.sup_mix == 0.2 and mixed.data.exact_gt
+    for bad, message in (("emr=0", "--loss expects NAME=VALUE"), ("sup_flow", "--loss expects"),
+                         ("sup_flow=x", "is not a number")):
+        with pytest.raises(EmrError, match=message):
+            parse_loss_settings((bad,))
+
+
+def test_stage_0_on_a_tree_without_exact_ground_truth_fails_in_one_line(raw_root, tmp_path):
+    result = _invoke("--data", str(raw_root), "--stage", "0", "--out", str(tmp_path / "r"), *TINY)
+    assert result.exit_code == 2, result.output
+    assert "emr_exact is missing" in result.output and "emr synth raw --exact" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+    assert not (tmp_path / "r" / "final.pt").exists()
 
 
 def test_parse_size():

@@ -28,6 +28,28 @@ def test_stage_plan_counts_epochs_over_both_stages(stages, plan):
     assert stage_plan(ScheduleConfig(stages=stages)) == plan
 
 
+@pytest.mark.parametrize("stages, plan", [
+    ((0, 1, 2), [(0, 0, 3), (1, 3, 20), (2, 23, 30)]),
+    ((0, 2), [(0, 0, 3), (2, 23, 30)]),
+    ((0,), [(0, 0, 3)]),
+])
+def test_stage_0_comes_first_and_the_paper_epochs_count_from_its_end(stages, plan):
+    assert stage_plan(ScheduleConfig(stages=stages, stage0_epochs=3)) == plan
+
+
+@pytest.mark.parametrize("epoch, lr", [(0, 3e-4), (2, 3e-4), (3, 1e-4), (22, 1e-4), (23, 5e-5),
+                                       (28, 2.5e-5), (52, 6.25e-6)])
+def test_stage_0_has_its_own_rate_and_the_paper_milestones_shift_by_its_epochs(epoch, lr):
+    schedule = ScheduleConfig(stages=(0, 1, 2), stage0_epochs=3, stage0_lr=3e-4)
+    assert learning_rate(schedule, epoch) == pytest.approx(lr, rel=1e-12)
+
+
+def test_stage_0_epochs_do_not_shift_a_run_without_stage_0():
+    schedule = ScheduleConfig(stages=(1, 2), stage0_epochs=7)
+    assert stage_plan(schedule) == [(1, 0, 20), (2, 20, 30)]
+    assert learning_rate(schedule, 20) == pytest.approx(5e-5, rel=1e-12)
+
+
 @pytest.mark.parametrize("name, resize, crop", [("paper", (800, 240), (640, 192)),
                                                 ("compact", (400, 120), (320, 96))])
 def test_presets_crop_ten_percent_of_every_side(name, resize, crop):
@@ -62,6 +84,15 @@ def test_from_dict_refuses_unknown_keys():
 
 @pytest.mark.parametrize("make", [
     lambda: ScheduleConfig(stages=(2, 1)),
+    lambda: ScheduleConfig(stages=(3,)),
+    lambda: ScheduleConfig(stages=()),
+    lambda: ScheduleConfig(stages=(0, 0)),
+    lambda: ScheduleConfig(stage0_epochs=-1),
+    lambda: ScheduleConfig(stage0_lr=0.0),
+    lambda: DataConfig(exact_gt=True),
+    lambda: DataConfig(raw_root="/x", real_ratio=0.5),
+    lambda: DataConfig(raw_root="/x", real_frames=("/y",), real_intrinsics=(1, 1, 1, 1),
+                       real_ratio=1.5),
     lambda: ScheduleConfig(batch_size=0),
     lambda: ScheduleConfig(max_steps=0),
     lambda: DataConfig(crop_wh=(100, 64)),
