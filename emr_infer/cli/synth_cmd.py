@@ -5,6 +5,9 @@
 - ``emr synth odometry --out DIR --sequences K --frames F --seed S``: KITTI odometry.
 
 Each refuses a non-empty ``--out`` unless ``--force`` is given, and shows a progress bar.
+``--look kitti`` (the default) renders KITTI's rig exactly as always; ``--look varied`` draws a
+camera (KITTI, nuScenes front or dashcam intrinsics, height, pitch, roll), street and photometric
+response per pair/drive/sequence and records the draws in ``<out>/emr_synth.json``.
 """
 
 from __future__ import annotations
@@ -17,7 +20,8 @@ import click
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from emr_infer.errors import EmrError
-from emr_infer.synth.layouts import check_size, write_odometry_tree, write_raw_tree, write_scene_flow_tree
+from emr_infer.synth.layouts import METADATA, check_size, write_odometry_tree, write_raw_tree, write_scene_flow_tree
+from emr_infer.synth.variety import LOOKS, check_look
 
 _SIZE = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
 
@@ -49,6 +53,11 @@ def _at_least(name: str, value: int, low: int = 1) -> int:
     return value
 
 
+def _look_note(look: str, out: Path) -> str:
+    """The end of the summary line: nothing for the kitti look."""
+    return "" if look == "kitti" else f" ({look} look, draws in {out / METADATA})"
+
+
 def _with_progress(description: str, run: Callable[[Callable[[int, int], None]], Path]) -> Path:
     """Run ``run(progress)`` under a rich progress bar fed by its (done, total) calls."""
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
@@ -69,8 +78,14 @@ def _common(function):
         click.option("--seed", type=int, default=0, show_default=True,
                      help="Random seed; the same seed gives the same bytes."),
         click.option("--size", "size_text", default="1242x375", show_default=True,
-                     help="Image size WxH; intrinsics are scaled exactly from KITTI's 1242x375."),
+                     help="Image size WxH; kitti look: intrinsics scaled exactly from KITTI's 1242x375 "
+                          "(varied: drawn as fractions of the size)."),
         click.option("--force", is_flag=True, help="Write into a non-empty --out (same names are replaced)."),
+        click.option("--look", default="kitti", show_default=True,
+                     help=f"{' or '.join(LOOKS)}. kitti: KITTI's rig, the same bytes as ever. varied: per pair/drive a "
+                          "drawn camera (KITTI, nuScenes front or dashcam intrinsics, height, pitch, roll), exposure, "
+                          "gamma, white balance, vignetting, noise, blur, JPEG and sun glare, wider/narrower and "
+                          f"busier streets with pedestrians, more real textures; draws in <out>/{METADATA}."),
     )
     for option in reversed(options):
         function = option(function)
@@ -87,14 +102,14 @@ def synth_group() -> None:
 @click.option("--count", type=int, default=200, show_default=True, help="Number of image pairs.")
 @click.option("--exact/--no-exact", default=True, show_default=True,
               help="Also write the float ground truth training/emr_exact/XXXXXX.npz.")
-def scene_flow_command(out: Path, seed: int, size_text: str, force: bool, count: int, exact: bool) -> None:
+def scene_flow_command(out: Path, seed: int, size_text: str, force: bool, look: str, count: int, exact: bool) -> None:
     """A KITTI Scene Flow 2015 tree: training/image_2|3, disp_*, flow_*, obj_map, calib."""
-    size = parse_size(size_text)
+    size, look = parse_size(size_text), check_look(look)
     _at_least("--seed", seed, 0)
     _at_least("--count", count)
     prepare_out(out, force)
-    _with_progress("scene-flow pairs", lambda p: write_scene_flow_tree(out, count, seed, size, p, exact))
-    click.echo(f"wrote {count} pair(s) of {size[0]}x{size[1]} to {out}")
+    _with_progress("scene-flow pairs", lambda p: write_scene_flow_tree(out, count, seed, size, p, exact, look))
+    click.echo(f"wrote {count} pair(s) of {size[0]}x{size[1]} to {out}{_look_note(look, out)}")
 
 
 @synth_group.command("raw")
@@ -103,27 +118,31 @@ def scene_flow_command(out: Path, seed: int, size_text: str, force: bool, count:
 @click.option("--frames", type=int, default=100, show_default=True, help="Frames per drive (10 Hz).")
 @click.option("--exact/--no-exact", default=False, show_default=True,
               help="Also write the float ground truth of every pair (<drive>/emr_exact; about 2x slower).")
-def raw_command(out: Path, seed: int, size_text: str, force: bool, drives: int, frames: int, exact: bool) -> None:
-    """A KITTI raw tree (<date>/<drive>/image_02|03/data) with kitti_train/valid/full split lists."""
-    size = parse_size(size_text)
+def raw_command(out: Path, seed: int, size_text: str, force: bool, look: str, drives: int, frames: int,
+                exact: bool) -> None:
+    """A KITTI raw tree (<date>/<drive>/image_02|03/data) with kitti_train/valid/full split lists
+    (varied look: one date, hence one calibration, per drive)."""
+    size, look = parse_size(size_text), check_look(look)
     _at_least("--seed", seed, 0)
     _at_least("--drives", drives)
     _at_least("--frames", frames, 2)
     prepare_out(out, force)
-    _with_progress("raw frames", lambda p: write_raw_tree(out, drives, frames, seed, size, p, exact))
-    click.echo(f"wrote {drives} drive(s) of {frames} frames of {size[0]}x{size[1]} to {out}")
+    _with_progress("raw frames", lambda p: write_raw_tree(out, drives, frames, seed, size, p, exact, look))
+    click.echo(f"wrote {drives} drive(s) of {frames} frames of {size[0]}x{size[1]} to {out}{_look_note(look, out)}")
 
 
 @synth_group.command("odometry")
 @_common
 @click.option("--sequences", type=int, default=2, show_default=True, help="Number of sequences.")
 @click.option("--frames", type=int, default=100, show_default=True, help="Frames per sequence (10 Hz).")
-def odometry_command(out: Path, seed: int, size_text: str, force: bool, sequences: int, frames: int) -> None:
+def odometry_command(out: Path, seed: int, size_text: str, force: bool, look: str, sequences: int,
+                     frames: int) -> None:
     """A KITTI odometry tree (sequences/XX/image_2|3, calib.txt, times.txt; poses/XX.txt)."""
-    size = parse_size(size_text)
+    size, look = parse_size(size_text), check_look(look)
     _at_least("--seed", seed, 0)
     _at_least("--sequences", sequences)
     _at_least("--frames", frames, 2)
     prepare_out(out, force)
-    _with_progress("odometry frames", lambda p: write_odometry_tree(out, sequences, frames, seed, size, p))
-    click.echo(f"wrote {sequences} sequence(s) of {frames} frames of {size[0]}x{size[1]} to {out}")
+    _with_progress("odometry frames", lambda p: write_odometry_tree(out, sequences, frames, seed, size, p, look))
+    click.echo(f"wrote {sequences} sequence(s) of {frames} frames of {size[0]}x{size[1]} "
+               f"to {out}{_look_note(look, out)}")

@@ -5,7 +5,9 @@ trajectory) is drawn at random for a seed (:mod:`.generate`, :mod:`.street`, :mo
 :mod:`.trajectory`), ray cast exactly (:mod:`.raycast`), shaded with textures under a fixed
 light (:mod:`.textures`, :mod:`.shading`, :mod:`.render`), and a pair of frames gives images
 and exact ground truth (:mod:`.sample`), written as KITTI trees (:mod:`.layouts`,
-:mod:`.exact`). ``emr synth`` is the command line over :mod:`.layouts`.
+:mod:`.exact`). ``emr synth`` is the command line over :mod:`.layouts`. The opt-in varied look
+(:mod:`.variety`) draws a camera, street style and sun per drive and passes the images through a
+real camera's response (:mod:`.camera_look`); the default kitti look is KITTI's rig.
 
 Typical in-process use::
 

@@ -2,7 +2,9 @@
 
 Every world is drawn from ``numpy.random.default_rng([seed, stream, index])``, so world
 ``index`` of a seed is the same whatever else is generated (``stream`` separates the
-scene-flow pairs, the raw drives and the odometry sequences).
+scene-flow pairs, the raw drives and the odometry sequences). In the varied look the camera,
+the street style and the sun come from the drive's :class:`~emr_infer.synth.variety.Variety`
+(its own generator); the kitti look draws exactly what it always drew.
 """
 
 from __future__ import annotations
@@ -11,10 +13,11 @@ import numpy as np
 
 from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.geometry.se3 import se3_inverse
-from emr_infer.synth.street import (frontage, parked_cars, random_layout, road, sidewalks,
+from emr_infer.synth.street import (StreetStyle, frontage, parked_cars, random_layout, road, sidewalks,
                                     street_furniture)
 from emr_infer.synth.traffic import body_trajectory, random_traffic
 from emr_infer.synth.trajectory import SPEED_RANGE, ego_trajectory
+from emr_infer.synth.variety import Variety, check_look, draw_variety
 from emr_infer.synth.world import Body, Primitive, World, primitive_distance
 
 #: Closest a static surface / a moving object may come to either camera centre, metres.
@@ -47,10 +50,17 @@ def clearance(primitives: tuple[Primitive, ...], body_poses: np.ndarray, centres
     return primitive_distance(kind[None, :, None], size[None, :, None], pts).min(axis=(0, 2))
 
 
-def random_world(rng: np.random.Generator, frames: int) -> World:
-    """A random street drive of ``frames`` frames (see the package docstring for the content)."""
-    layout = random_layout(rng, (-30.0, frames * SPEED_RANGE[1] + LOOK_AHEAD))
+def random_world(rng: np.random.Generator, frames: int, variety: Variety | None = None) -> World:
+    """A random street drive of ``frames`` frames (see the package docstring for the content).
+
+    ``variety`` (varied look) sets the street style, moves the rig to its camera mount, and
+    gives the lens and the sun; None is the kitti look.
+    """
+    style = StreetStyle() if variety is None else variety.street
+    layout = random_layout(rng, (-30.0, frames * SPEED_RANGE[1] + LOOK_AHEAD), style)
     camera_poses = ego_trajectory(rng, frames, layout.lane_x)
+    if variety is not None:
+        camera_poses = variety.mount.apply(camera_poses)
     centres = _camera_centres(camera_poses, KITTI_BASELINE)
     static: list[Primitive] = [road(rng, layout)] + sidewalks(rng, layout)
     for side in (-1, 1):
@@ -67,16 +77,26 @@ def random_world(rng: np.random.Generator, frames: int) -> World:
     elevation, azimuth = np.radians(rng.uniform(25, 65)), rng.uniform(0, 2 * np.pi)
     light = np.array([np.cos(elevation) * np.sin(azimuth), -np.sin(elevation), np.cos(elevation) * np.cos(azimuth)])
     background = Body(0, tuple(p for p, k in zip(static, keep) if k))
-    return World(bodies=(background, *movers), camera_poses=camera_poses, light=light)
+    if variety is None:
+        return World(bodies=(background, *movers), camera_poses=camera_poses, light=light)
+    return World(bodies=(background, *movers), camera_poses=camera_poses, light=variety.light, lens=variety.lens)
 
 
-def scene_flow_world(seed: int, index: int) -> World:
-    """World of scene-flow pair ``index`` (two frames) for ``seed``."""
-    return random_world(np.random.default_rng([seed, STREAMS["scene-flow"], index]), 2)
+def world_variety(seed: int, stream: str, index: int, look: str = "kitti") -> Variety | None:
+    """The varied look's draws of world ``index`` of ``stream`` ("scene-flow", "raw",
+    "odometry"); None for the kitti look."""
+    return draw_variety(seed, STREAMS[stream], index) if check_look(look) == "varied" else None
 
 
-def drive_world(seed: int, index: int, frames: int, stream: str = "raw") -> World:
+def scene_flow_world(seed: int, index: int, look: str = "kitti") -> World:
+    """World of scene-flow pair ``index`` (two frames) for ``seed`` in ``look``."""
+    rng = np.random.default_rng([seed, STREAMS["scene-flow"], index])
+    return random_world(rng, 2, world_variety(seed, "scene-flow", index, look))
+
+
+def drive_world(seed: int, index: int, frames: int, stream: str = "raw", look: str = "kitti") -> World:
     """World of drive (``stream`` "raw") or sequence ("odometry") ``index`` of ``frames`` frames."""
     if frames < 2:
         raise ValueError(f"a drive needs at least 2 frames, got {frames}")
-    return random_world(np.random.default_rng([seed, STREAMS[stream], index]), frames)
+    return random_world(np.random.default_rng([seed, STREAMS[stream], index]), frames,
+                        world_variety(seed, stream, index, look))

@@ -13,10 +13,19 @@
 
 Pair/drive/sequence ``i`` of a seed is the same whatever the count. ``progress(done, total)``
 is called after each rendered frame.
+
+``look`` "kitti" (the default) renders KITTI's rig. "varied" (:mod:`emr_infer.synth.variety`)
+draws a camera, street and photometric response per pair/drive/sequence: the images pass
+through the drawn camera's response (:mod:`emr_infer.synth.camera_look`) after rendering, the
+calibration files and exact GT hold the drawn intrinsics, and ``emr_synth.json`` at the root
+records every drawn parameter. A raw drive of the varied look has its own recording date
+(2000_01_01 plus the drive's index in days), so that each drive has its own calibration file.
 """
 
 from __future__ import annotations
 
+import datetime
+import json
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -31,15 +40,19 @@ from emr_infer.kitti.calib import OdometryCalib, write_calib_cam_to_cam, write_o
 from emr_infer.kitti.png import write_disp_png, write_flow_png
 from emr_infer.kitti.poses import write_poses
 from emr_infer.synth.exact import write_exact
-from emr_infer.synth.generate import drive_world, scene_flow_world
+from emr_infer.synth.generate import STREAMS, drive_world, scene_flow_world, world_variety
 from emr_infer.synth.render import render_frame
 from emr_infer.synth.sample import SynthSample, render_pair
-from emr_infer.synth.world import FRAME_RATE, REFERENCE_SIZE, World, rig_intrinsics
+from emr_infer.synth.variety import (EXPOSURE_STREAM, NOISE_STREAM, VARIETY_STREAM, Variety, check_look,
+                                     develop_frame, develop_sample, varied_palette, variety_record)
+from emr_infer.synth.world import FRAME_RATE, REFERENCE_SIZE, World
 from emr_infer.visualize import write_rgb_png
 
 Progress = Callable[[int, int], None]
 #: Recording date of the synthetic raw drives (clearly not a real KITTI date).
 SYNTH_DATE = "2000_01_01"
+#: The varied look's record of every drawn parameter, at the root of a tree.
+METADATA = "emr_synth.json"
 # Largest values the devkit PNG encodings can hold.
 _MAX_DISP = 65535 / 256
 _MAX_FLOW = 511.0
@@ -88,15 +101,36 @@ def write_scene_flow_sample(training: Path, index: int, sample: SynthSample, exa
 
 
 def write_scene_flow_tree(out: str | os.PathLike, count: int, seed: int, size_wh: tuple[int, int] = REFERENCE_SIZE,
-                          progress: Progress | None = None, exact: bool = True) -> Path:
+                          progress: Progress | None = None, exact: bool = True, look: str = "kitti") -> Path:
     """Render ``count`` pairs into a KITTI Scene Flow 2015 tree at ``out`` (returns ``out``)."""
-    size_wh = check_size(size_wh)
+    size_wh, look = check_size(size_wh), check_look(look)
     training = Path(out) / "training"
+    records = {}
     for i in range(count):
-        write_scene_flow_sample(training, i, render_pair(scene_flow_world(seed, i), 0, size_wh), exact)
+        world, variety = scene_flow_world(seed, i, look), world_variety(seed, "scene-flow", i, look)
+        sample = render_pair(world, 0, size_wh)
+        if variety is not None:
+            sample = develop_sample(variety, world, sample)
+            records[f"{i:06d}"] = variety_record(variety, world, size_wh)
+        write_scene_flow_sample(training, i, sample, exact)
         if progress:
             progress(i + 1, count)
+    _write_metadata(Path(out), "scene-flow", seed, size_wh, look, records)
     return Path(out)
+
+
+def _write_metadata(root: Path, layout: str, seed: int, size_wh: tuple[int, int], look: str,
+                    records: dict[str, dict]) -> None:
+    """``emr_synth.json``: the varied look's draws per pair/drive/sequence (the kitti look
+    writes nothing, so its trees stay as they always were)."""
+    if look == "kitti":
+        return
+    streams = (f"stream {STREAMS[layout]}; variety: default_rng([seed, stream, index, {VARIETY_STREAM}]); per frame "
+               f"and camera c (0 left, 1 right): exposure jitter [seed, stream, index, {EXPOSURE_STREAM}, frame, c], "
+               f"sensor noise [seed, stream, index, {NOISE_STREAM}, frame, c]")
+    meta = {"generator": "emr synth", "layout": layout, "look": look, "seed": seed, "size_wh": list(size_wh),
+            "random_streams": streams, "street_textures": varied_palette(), "items": records}
+    atomic_write_text(root / METADATA, json.dumps(meta, indent=1) + "\n")
 
 
 def relative_poses(world: World) -> np.ndarray:
@@ -104,7 +138,7 @@ def relative_poses(world: World) -> np.ndarray:
     return se3_inverse(world.camera_poses[0]) @ world.camera_poses
 
 
-def _drive_frames(world: World, size_wh: tuple[int, int], exact: bool):
+def _rendered_frames(world: World, size_wh: tuple[int, int], exact: bool):
     """Yield (frame, left RGB, right RGB, sample or None) for every frame of a drive."""
     if not exact:
         for k in range(world.frames):
@@ -118,22 +152,42 @@ def _drive_frames(world: World, size_wh: tuple[int, int], exact: bool):
     yield world.frames - 1, sample.left2, sample.right2, None
 
 
+def _drive_frames(world: World, size_wh: tuple[int, int], exact: bool, variety: Variety | None = None):
+    """:func:`_rendered_frames` with the images developed by the variety's cameras, if any
+    (the samples keep the renders)."""
+    for k, left, right, sample in _rendered_frames(world, size_wh, exact):
+        if variety is not None:
+            left = develop_frame(variety, world, k, "left", left)
+            right = develop_frame(variety, world, k, "right", right)
+        yield k, left, right, sample
+
+
+def _drive_date(index: int, look: str) -> str:
+    """Recording date of raw drive ``index``: SYNTH_DATE, or ``index`` days later (varied look)."""
+    if look == "kitti":
+        return SYNTH_DATE
+    first = datetime.datetime.strptime(SYNTH_DATE, "%Y_%m_%d").date()
+    return (first + datetime.timedelta(days=index)).strftime("%Y_%m_%d")
+
+
 def write_raw_tree(out: str | os.PathLike, drives: int, frames: int, seed: int,
                    size_wh: tuple[int, int] = REFERENCE_SIZE, progress: Progress | None = None,
-                   exact: bool = False) -> Path:
+                   exact: bool = False, look: str = "kitti") -> Path:
     """Render ``drives`` drives of ``frames`` frames into a KITTI raw tree with split lists."""
-    size_wh = check_size(size_wh)
+    size_wh, look = check_size(size_wh), check_look(look)
     root = Path(out)
-    date_dir = root / SYNTH_DATE
-    K = rig_intrinsics(size_wh)
-    names = [f"{SYNTH_DATE}_drive_{d + 1:04d}_sync" for d in range(drives)]
-    done = 0
+    names = [f"{_drive_date(d, look)}_drive_{d + 1:04d}_sync" for d in range(drives)]
+    done, records = 0, {}
     for d, name in enumerate(names):
-        world = drive_world(seed, d, frames, "raw")
-        if d == 0:
+        world, variety = drive_world(seed, d, frames, "raw", look), world_variety(seed, "raw", d, look)
+        date_dir = root / name[:10]
+        if d == 0 or variety is not None:
+            K = world.intrinsics(size_wh)
             write_calib_cam_to_cam(date_dir / "calib_cam_to_cam.txt", *projections(K, world.baseline), size_wh)
+        if variety is not None:
+            records[name] = variety_record(variety, world, size_wh)
         drive = date_dir / name
-        for k, left, right, sample in _drive_frames(world, size_wh, exact):
+        for k, left, right, sample in _drive_frames(world, size_wh, exact, variety):
             write_rgb_png(drive / "image_02" / "data" / f"{k:010d}.png", left)
             write_rgb_png(drive / "image_03" / "data" / f"{k:010d}.png", right)
             if sample is not None:
@@ -142,18 +196,19 @@ def write_raw_tree(out: str | os.PathLike, drives: int, frames: int, seed: int,
             if progress:
                 progress(done, drives * frames)
         write_poses(drive / "poses.txt", relative_poses(world))
-        stamps = "".join(_timestamp(k / FRAME_RATE) + "\n" for k in range(frames))
+        stamps = "".join(_timestamp(k / FRAME_RATE, name[:10]) + "\n" for k in range(frames))
         for camera in ("image_02", "image_03"):
             atomic_write_text(drive / camera / "timestamps.txt", stamps)
     _write_split_lists(root, names, frames)
+    _write_metadata(root, "raw", seed, size_wh, look, records)
     return root
 
 
-def _timestamp(seconds: float) -> str:
-    """A KITTI raw timestamp line of the synthetic date, ``seconds`` after midnight."""
+def _timestamp(seconds: float, date: str = SYNTH_DATE) -> str:
+    """A KITTI raw timestamp line of a synthetic ``date`` (YYYY_MM_DD), ``seconds`` after midnight."""
     hours, rest = divmod(seconds, 3600.0)
     minutes, secs = divmod(rest, 60.0)
-    return f"2000-01-01 {int(hours):02d}:{int(minutes):02d}:{secs:012.9f}"
+    return f"{date.replace('_', '-')} {int(hours):02d}:{int(minutes):02d}:{secs:012.9f}"
 
 
 def _write_split_lists(root: Path, names: list[str], frames: int) -> None:
@@ -169,23 +224,26 @@ def _write_split_lists(root: Path, names: list[str], frames: int) -> None:
 
 
 def write_odometry_tree(out: str | os.PathLike, sequences: int, frames: int, seed: int,
-                        size_wh: tuple[int, int] = REFERENCE_SIZE, progress: Progress | None = None) -> Path:
+                        size_wh: tuple[int, int] = REFERENCE_SIZE, progress: Progress | None = None,
+                        look: str = "kitti") -> Path:
     """Render ``sequences`` sequences of ``frames`` frames into a KITTI odometry tree."""
-    size_wh = check_size(size_wh)
+    size_wh, look = check_size(size_wh), check_look(look)
     root = Path(out)
-    K = rig_intrinsics(size_wh)
-    done = 0
+    done, records = 0, {}
     for s in range(sequences):
-        world = drive_world(seed, s, frames, "odometry")
+        world, variety = drive_world(seed, s, frames, "odometry", look), world_variety(seed, "odometry", s, look)
+        if variety is not None:
+            records[f"{s:02d}"] = variety_record(variety, world, size_wh)
         seq = root / "sequences" / f"{s:02d}"
-        left, right = projections(K, world.baseline)
+        left, right = projections(world.intrinsics(size_wh), world.baseline)
         write_odometry_calib(seq / "calib.txt", OdometryCalib(P=(left, right, left, right), Tr=np.eye(4)[:3]))
         atomic_write_text(seq / "times.txt", "".join(f"{k / FRAME_RATE:e}\n" for k in range(frames)))
-        for k, left_img, right_img, _ in _drive_frames(world, size_wh, exact=False):
+        for k, left_img, right_img, _ in _drive_frames(world, size_wh, False, variety):
             write_rgb_png(seq / "image_2" / f"{k:06d}.png", left_img)
             write_rgb_png(seq / "image_3" / f"{k:06d}.png", right_img)
             done += 1
             if progress:
                 progress(done, sequences * frames)
         write_poses(root / "poses" / f"{s:02d}.txt", relative_poses(world))
+    _write_metadata(root, "odometry", seed, size_wh, look, records)
     return root

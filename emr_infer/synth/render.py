@@ -10,7 +10,7 @@ from emr_infer.geometry.camera import Intrinsics
 from emr_infer.geometry.se3 import se3_inverse
 from emr_infer.synth.raycast import cast_pixels, cast_rays
 from emr_infer.synth.shading import shade_pixels
-from emr_infer.synth.world import World, rig_intrinsics
+from emr_infer.synth.world import World
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,7 @@ class CameraScene:
         """The scene of ``world`` at ``frame`` from the ``"left"`` or ``"right"`` camera."""
         world_from_cam = world.camera_pose(frame, camera)
         local_from_cam = se3_inverse(world.world_from_prim(frame)) @ world_from_cam
-        return cls(world, local_from_cam, world_from_cam, rig_intrinsics(size_wh), tuple(size_wh))
+        return cls(world, local_from_cam, world_from_cam, world.intrinsics(size_wh), tuple(size_wh))
 
     def cast(self) -> tuple[np.ndarray, np.ndarray]:
         """Depth (H, W) (inf on sky) and primitive index (H, W) (-1 on sky) of every pixel."""

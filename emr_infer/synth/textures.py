@@ -1,5 +1,7 @@
-"""The texture bank of the synthetic scenes: real KITTI crops and procedural patterns, as mip
-pyramids, sampled bilinearly (trilinearly across levels) with mirrored repetition.
+"""The texture bank of the synthetic scenes: real crops and procedural patterns, as mip pyramids,
+sampled bilinearly (trilinearly across levels) with mirrored repetition. The KITTI crops and the
+patterns make the kitti look; the crops of other sources (:data:`VARIED_PHOTO_TEXTURES`) come
+last in the bank, so the indices of the first ones never change, and only the varied look uses them.
 
 Texture coordinates are in texels of the finest level, texel centres on integers. Level l is the
 finest one halved l times (``cv2.resize`` INTER_AREA), so a level-0 coordinate s maps to
@@ -25,9 +27,17 @@ PHOTO_TEXTURES = ("facade_plaster", "facade_brick", "facade_dark", "facade_white
 #: Patterns generated here.
 PROCEDURAL_TEXTURES = ("bricks", "fence", "paint", "glass", "tyre", "metal", "crate", "concrete",
                        "checker", "clouds")
-TEXTURE_NAMES = PHOTO_TEXTURES + PROCEDURAL_TEXTURES
-#: Brightness gains of crops taken in shadow (the renderer shades them once more).
-_PHOTO_GAIN = {"bark": 1.8, "hedge": 1.6, "facade_dark": 1.3, "foliage": 1.1, "grass": 1.3}
+#: More real crops (nuScenes, KITTI raw, Udacity, YouTube; see ATTRIBUTION.md), varied look only.
+VARIED_PHOTO_TEXTURES = ("nusc_facade_brick", "nusc_facade_metal", "nusc_warehouse", "nusc_container",
+                         "nusc_asphalt", "nusc_foliage", "kitti_facade_yellow", "kitti_facade_row",
+                         "kitti_facade_stone", "kitti_shrubs", "kitti_lawn", "kitti_canopy", "udacity_dry_grass",
+                         "udacity_asphalt", "udacity_tree", "youtube_facade_brick", "youtube_canopy",
+                         "youtube_bike_lane")
+TEXTURE_NAMES = PHOTO_TEXTURES + PROCEDURAL_TEXTURES + VARIED_PHOTO_TEXTURES
+#: Brightness gains of crops taken in shadow or bright sun (the renderer shades them once more).
+_PHOTO_GAIN = {"bark": 1.8, "hedge": 1.6, "facade_dark": 1.3, "foliage": 1.1, "grass": 1.3,
+               "kitti_canopy": 1.5, "kitti_facade_row": 1.6, "kitti_shrubs": 1.6, "nusc_facade_brick": 1.4,
+               "nusc_foliage": 1.3, "nusc_container": 1.2, "nusc_asphalt": 0.8}
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,6 +75,7 @@ def texture_bank() -> tuple[Texture, ...]:
     """All textures, in the order of :data:`TEXTURE_NAMES`."""
     images = [_load_photo(name) for name in PHOTO_TEXTURES]
     images += [_PROCEDURAL[name](np.random.default_rng(1000 + i)) for i, name in enumerate(PROCEDURAL_TEXTURES)]
+    images += [_load_photo(name) for name in VARIED_PHOTO_TEXTURES]
     return tuple(Texture(name, _pyramid(_aligned(img))) for name, img in zip(TEXTURE_NAMES, images))
 
 

@@ -1,18 +1,21 @@
-"""Moving objects: oncoming and leading cars in their lanes, cars on cross streets, turning cars
-and tumbling boxes, each a rigid body with a constant body-frame twist per frame."""
+"""Moving objects: oncoming and leading cars in their lanes, cars on cross streets, turning cars,
+tumbling boxes and (when the street style asks for them) pedestrians, each a rigid body with a
+constant body-frame twist per frame."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from emr_infer.geometry.se3 import from_rt, se3_exp, so3_exp
-from emr_infer.synth.street import StreetLayout
+from emr_infer.synth.street import KERB_HEIGHT, StreetLayout
 from emr_infer.synth.trajectory import CAMERA_HEIGHT
-from emr_infer.synth.vehicles import car, crate
+from emr_infer.synth.vehicles import car, crate, pedestrian
 from emr_infer.synth.world import Body, Primitive
 
 #: Range of speeds of other cars, metres per frame.
 CAR_SPEED = (0.4, 1.5)
+#: Range of walking speeds of pedestrians, metres per frame (1-1.8 m/s).
+WALK_SPEED = (0.1, 0.18)
 
 
 def _on_road(x: float, z: float, yaw: float, y: float = CAMERA_HEIGHT) -> np.ndarray:
@@ -40,7 +43,7 @@ def lane_cars(rng: np.random.Generator, layout: StreetLayout, z_span: tuple[floa
         while z < z_hi:
             yaw = (0.0 if direction > 0 else np.pi) + rng.normal(0, 0.01)
             out.append((car(rng), _on_road(x + rng.uniform(-0.25, 0.25), z, yaw), _driving(speed)))
-            z += rng.uniform(12, 55)
+            z += rng.uniform(12, 55) * layout.style.traffic_gap
     return out
 
 
@@ -78,12 +81,37 @@ def free_movers(rng: np.random.Generator, layout: StreetLayout,
     return out
 
 
+def pedestrians(rng: np.random.Generator, layout: StreetLayout, z_span: tuple[float, float],
+                frames: int) -> list[tuple[tuple[Primitive, ...], np.ndarray, np.ndarray]]:
+    """Pedestrians walking along the sidewalks (either way) or across the road during the drive.
+
+    Their number is Poisson with mean ``style.pedestrians`` per 100 m of the street ahead.
+    """
+    out = []
+    length = z_span[1] - z_span[0] + 80
+    for _ in range(rng.poisson(layout.style.pedestrians * length / 100)):
+        z = z_span[0] + rng.uniform(5, length)
+        speed = rng.uniform(*WALK_SPEED)
+        if rng.random() < 0.75:  # along a sidewalk
+            side, direction = rng.choice([-1, 1]), rng.choice([-1, 1])
+            x = side * (layout.half_width + layout.sidewalk * rng.uniform(0.2, 0.8))
+            pose = _on_road(x, z, 0.0 if direction > 0 else np.pi, CAMERA_HEIGHT - KERB_HEIGHT)
+        else:  # across the road, in the middle of it at a random frame of the drive
+            direction = rng.choice([-1, 1])
+            x0 = -direction * speed * rng.uniform(-10, frames + 10)
+            pose = _on_road(x0, z, direction * np.pi / 2)
+        out.append((pedestrian(rng), pose, _driving(speed, rng.normal(0, 0.002))))
+    return out
+
+
 def random_traffic(rng: np.random.Generator, layout: StreetLayout, z_span: tuple[float, float],
                    frames: int) -> list[Body]:
     """All moving bodies of a drive over ``z_span`` (camera z at the first and last frame),
     numbered from 1 in generation order."""
     movers = lane_cars(rng, layout, z_span, frames) + crossing_cars(rng, layout, z_span, frames) + \
         free_movers(rng, layout, z_span)
+    if layout.style.pedestrians > 0:
+        movers += pedestrians(rng, layout, z_span, frames)
     return [Body(k + 1, prims, start, twist) for k, (prims, start, twist) in enumerate(movers)]
 
 

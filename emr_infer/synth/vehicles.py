@@ -1,4 +1,4 @@
-"""Shapes of cars and boxes, in a body frame standing on the road.
+"""Shapes of cars, boxes and pedestrians, in a body frame standing on the road.
 
 Body frame: origin on the road surface under the object's centre, x to its right, y down (so
 everything has negative y), z forward (the car's driving direction).
@@ -15,6 +15,11 @@ from emr_infer.synth.world import Kind, Material, Primitive
 #: Body colours of cars (RGB multipliers of the paint texture).
 CAR_COLOURS = ((0.85, 0.85, 0.85), (0.12, 0.12, 0.13), (0.55, 0.56, 0.6), (0.6, 0.1, 0.08), (0.1, 0.2, 0.5),
                (0.75, 0.7, 0.55), (0.2, 0.35, 0.22), (0.9, 0.9, 0.92), (0.35, 0.36, 0.4))
+
+#: Colours of clothes and skin of pedestrians (RGB multipliers of the paint texture).
+CLOTHES = ((0.15, 0.15, 0.17), (0.2, 0.25, 0.45), (0.55, 0.1, 0.1), (0.8, 0.8, 0.78), (0.35, 0.3, 0.22),
+           (0.25, 0.4, 0.25), (0.6, 0.5, 0.2))
+SKIN = ((0.85, 0.66, 0.52), (0.62, 0.45, 0.33), (0.4, 0.28, 0.2))
 
 
 def pose_at(x: float, y: float, z: float, rotation: np.ndarray | None = None) -> np.ndarray:
@@ -55,6 +60,23 @@ def crate(rng: np.random.Generator, lift: float = 0.0) -> tuple[Primitive, ...]:
     name = ("crate", "checker", "concrete")[rng.integers(3)]
     return (Primitive(Kind.BOX, tuple(float(h) for h in half), pose_at(0, -lift - half[1], 0),
                       jittered(rng, name, 0.03)),)
+
+
+def pedestrian(rng: np.random.Generator) -> tuple[Primitive, ...]:
+    """A pedestrian as thin boxes (legs, torso) and a sphere (head), 1.5-1.95 m tall, facing +z.
+
+    The body is rigid (no moving limbs): it glides with its body's twist.
+    """
+    height, head_r, width = rng.uniform(1.5, 1.95), rng.uniform(0.09, 0.115), rng.uniform(0.34, 0.46)
+    legs_h, torso_h = 0.55 * (height - 2 * head_r), 0.45 * (height - 2 * head_r)  # feet to chin
+    trousers = jittered(rng, "paint", 0.02, CLOTHES[rng.integers(len(CLOTHES))])
+    top = jittered(rng, ("paint", "checker", "fence")[rng.integers(3)], 0.02, CLOTHES[rng.integers(len(CLOTHES))])
+    skin = jittered(rng, "paint", 0.02, SKIN[rng.integers(len(SKIN))])
+    return (
+        Primitive(Kind.BOX, (width * 0.4, legs_h / 2, 0.1), pose_at(0, -legs_h / 2, 0), trousers),
+        Primitive(Kind.BOX, (width / 2, torso_h / 2, 0.13), pose_at(0, -legs_h - torso_h / 2, 0), top),
+        Primitive(Kind.SPHERE, (head_r,) * 3, pose_at(0, -height + head_r, 0), skin),
+    )
 
 
 def footprint_radius(primitives: tuple[Primitive, ...]) -> float:

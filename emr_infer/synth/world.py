@@ -1,7 +1,8 @@
 """Scene description of a synthetic drive: rigid bodies made of primitives, and the camera rig.
 
 Frames: the world frame is the road frame (x right, y down, z along the road, the KITTI camera
-axes); the camera rides at y = 0 and the road plane lies at ``y = +camera height``. Pose files
+axes); the road plane lies at ``y = CAMERA_HEIGHT`` (1.65 m, :mod:`.trajectory`), the KITTI rig
+rides at y = 0 and a drawn camera of the varied look at ``CAMERA_HEIGHT - height``. Pose files
 written from a world are re-expressed relative to the first camera pose. Every body (body 0
 is the static background, body k >= 1 is moving object k) has a pose body -> world that follows
 a constant body-frame twist: ``pose(f) = start @ se3_exp(f * twist)`` for frame index f (10 Hz).
@@ -31,6 +32,31 @@ FRAME_RATE = 10.0
 def rig_intrinsics(size_wh: tuple[int, int]) -> Intrinsics:
     """Intrinsics of the rig at image size (W, H), scaled exactly from the 1242x375 reference."""
     return REFERENCE_INTRINSICS.resize(REFERENCE_SIZE, size_wh)
+
+
+@dataclass(frozen=True)
+class Lens:
+    """Pinhole intrinsics relative to the image, so that every image size has the same field of view.
+
+    For an image of (W, H) pixels (centres on integers): ``fx = focal * W``, ``fy = aspect * fx``,
+    ``cx = centre_u * W - 0.5``, ``cy = centre_v * H - 0.5`` (centre 0.5 is the middle).
+
+    Attributes:
+        focal: fx over the image width (KITTI 0.581, nuScenes front 0.79).
+        aspect: fy / fx (1 for square pixels).
+        centre_u, centre_v: principal point as fractions of the width and height.
+    """
+
+    focal: float
+    aspect: float
+    centre_u: float
+    centre_v: float
+
+    def intrinsics(self, size_wh: tuple[int, int]) -> Intrinsics:
+        """The intrinsics at image size (W, H), pixels."""
+        W, H = size_wh
+        fx = self.focal * W
+        return Intrinsics(fx, self.aspect * fx, self.centre_u * W - 0.5, self.centre_v * H - 0.5)
 
 
 class Kind(enum.IntEnum):
@@ -149,12 +175,14 @@ class World:
         camera_poses: (F, 4, 4) left camera -> world per frame.
         baseline: stereo baseline in metres (right camera at +baseline along left x).
         light: (3,) unit vector towards the light, world frame.
+        lens: intrinsics of both cameras; None for the KITTI rig (:func:`rig_intrinsics`).
     """
 
     bodies: tuple[Body, ...]
     camera_poses: np.ndarray
     baseline: float = KITTI_BASELINE
     light: np.ndarray = field(default_factory=lambda: np.array([-0.4, -0.8, 0.45]))
+    lens: Lens | None = None
 
     def __post_init__(self) -> None:
         if not self.bodies or self.bodies[0].body_id != 0:
@@ -165,6 +193,10 @@ class World:
         poses = np.asarray(self.camera_poses, np.float64)
         if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) < 1:
             raise ValueError(f"camera_poses must be (F, 4, 4), got {poses.shape}")
+
+    def intrinsics(self, size_wh: tuple[int, int]) -> Intrinsics:
+        """Intrinsics of both cameras at image size (W, H): the lens's, else the KITTI rig's."""
+        return rig_intrinsics(size_wh) if self.lens is None else self.lens.intrinsics(size_wh)
 
     @property
     def frames(self) -> int:

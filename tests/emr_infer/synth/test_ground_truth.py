@@ -3,6 +3,8 @@
 Photometric: warping frame 2 (or the right image) with the GT reproduces frame 1 where the GT
 says the point is visible. Geometric: flow, depth and scene flow agree with the core geometry
 functions and with the bodies' motions. Visibility: the culled re-cast equals a brute-force cast.
+The pairs include two of the varied look (drawn lens, camera height, pitch and roll; pedestrians):
+the checks run on the renders, before the camera look, which never touches the ground truth.
 """
 
 import cv2

@@ -1,5 +1,7 @@
 """``emr synth``: the three subcommands write their trees; user mistakes end in one line, exit 2."""
 
+import json
+
 import pytest
 from click.testing import CliRunner
 
@@ -76,6 +78,36 @@ def test_bad_size_is_one_line(tmp_path, size):
                                   ["scene-flow", "--seed", -1]])
 def test_bad_counts_are_one_line(tmp_path, args):
     _one_error_line(run(args[0], "--out", tmp_path / "o", *SMALL, *args[1:]))
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("command, args", [("scene-flow", ["--count", 1]), ("raw", ["--drives", 1, "--frames", 2]),
+                                           ("odometry", ["--sequences", 1, "--frames", 2])])
+def test_varied_look_writes_its_metadata(tmp_path, command, args):
+    result = run(command, "--out", tmp_path, *args, "--look", "varied", *SMALL)
+    assert result.exit_code == 0, result.output
+    assert "varied look" in result.output and "emr_synth.json" in result.output
+    meta = json.loads((tmp_path / "emr_synth.json").read_text())
+    assert meta["look"] == "varied" and meta["layout"] == command and len(meta["items"]) == 1
+
+
+def _tree_bytes(root):
+    return {p.relative_to(root): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_kitti_look_is_the_default(tmp_path):
+    for name, look in (("a", []), ("b", ["--look", "kitti"])):
+        assert run("scene-flow", "--out", tmp_path / name, "--count", 1, "--no-exact", *look, *SMALL).exit_code == 0
+    assert _tree_bytes(tmp_path / "a") == _tree_bytes(tmp_path / "b")
+    assert not (tmp_path / "a" / "emr_synth.json").exists()
+
+
+@pytest.mark.parametrize("command", [["scene-flow", "--count", 1], ["raw", "--drives", 1, "--frames", 2],
+                                     ["odometry", "--sequences", 1, "--frames", 2]])
+@pytest.mark.parametrize("look", ["vivid", "KITTI", ""])
+def test_bad_look_is_one_line(tmp_path, command, look):
+    line = _one_error_line(run(*command, "--out", tmp_path / "o", "--look", look, *SMALL))
+    assert "--look must be one of kitti, varied" in line
     assert not (tmp_path / "o").exists()
 
 
