@@ -13,8 +13,13 @@ intrinsics, baseline, ``has_stereo``), so they can be concatenated in one loader
   ``has_stereo`` is False and the stereo loss skips these samples.
 
 With ``exact=True`` a :class:`KittiRawDataset` of an ``emr synth raw --exact`` tree also yields
-the exact ground truth of each pair as training targets (:mod:`models_src.data.exact_gt`;
-such a sample is never time-swapped, and a flipped one is monocular). ``with_targets`` makes a
+the exact ground truth of each pair as training targets (:mod:`models_src.data.exact_gt`).
+The file holds t -> t+1 of the left camera only, so the augmentation depends on the stage
+(``set_stage``): in stage 0 (the default) a supervised sample is never time-swapped and a
+flipped one is mirrored monocularly with its targets; in stages 1-2 every sample is augmented
+exactly as without ground truth (the self-supervised losses see the paper's augmentation) and
+keeps its targets only when the draw neither flipped nor time-swapped it (else ``has_gt`` is
+False for it). ``with_targets`` makes a
 dataset without ground truth yield zero targets (``has_gt`` False), so that it can share a
 loader with one that has them.
 
@@ -57,11 +62,16 @@ class _AugmentedDataset(Dataset):
         self.augment = augment
         self.seed = seed
         self.epoch = 0
+        self.stage = 0
         self.with_targets = with_targets
 
     def set_epoch(self, epoch: int) -> None:
         """Select the augmentation draws of ``epoch``."""
         self.epoch = int(epoch)
+
+    def set_stage(self, stage: int) -> None:
+        """Select the augmentation rule of supervised samples for ``stage`` (module docstring)."""
+        self.stage = int(stage)
 
     def _params(self, index: int):
         return sample_params(self.augment, sample_rng(self.seed, self.epoch, index))
@@ -153,7 +163,7 @@ class KittiRawDataset(_AugmentedDataset):
             "right2": read_rgb(pair.right_t1),
         }
         params = self._params(index)
-        if not self.exact:
+        if not self.exact or (self.stage != 0 and (params.flip or params.time_swap)):
             return self._no_targets(build_sample(views, calib.intrinsics(2), calib.baseline, params,
                                                  self.augment, pair.key))
         params = dataclasses.replace(params, time_swap=False)

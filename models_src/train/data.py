@@ -64,10 +64,13 @@ def build_dataset(cfg: DataConfig, seed: int) -> Dataset:
     return parts[0] if len(parts) == 1 else ConcatDataset(parts)
 
 
-def set_epoch(dataset: Dataset, epoch: int) -> None:
-    """Select the augmentation draws of ``epoch`` in ``dataset`` (and its parts)."""
+def set_epoch(dataset: Dataset, epoch: int, stage: int | None = None) -> None:
+    """Select the augmentation draws of ``epoch`` (and, given, the supervised samples'
+    augmentation rule of ``stage``) in ``dataset`` and its parts."""
     for part in getattr(dataset, "datasets", [dataset]):
         part.set_epoch(epoch)
+        if stage is not None:
+            part.set_stage(stage)
 
 
 def sampler_for(dataset: Dataset, cfg: DataConfig, num_replicas: int, rank: int,

@@ -278,7 +278,7 @@ class Trainer:
         self.progress = Progress(self.progress.step, epoch, skip)
         self.sampler.set_epoch(epoch)
         self.sampler.set_start(skip * schedule.batch_size)
-        set_epoch(self.dataset, epoch)
+        set_epoch(self.dataset, epoch, stage)
         lr = learning_rate(schedule, epoch)
         for group in self.optimizer.param_groups:
             group["lr"] = lr

@@ -154,3 +154,22 @@ def test_unlabelled_samples_carry_zero_targets_and_collate_with_supervised_ones(
     assert batch["gt_ego"][1].tolist() == np.eye(4).tolist()
     plain = MonocularFolderDataset(exact_tree / "plain" / DRIVE / "image_02" / "data", K, _augment(), seed=0)
     assert "has_gt" not in plain[0]
+
+
+def test_in_stages_1_and_2_supervised_samples_keep_the_papers_augmentation(exact_tree):
+    """Flipped or time-swapped draws stay stereo (the self-supervised losses see the paper's
+    augmentation) and lose their targets; the others keep both."""
+    dataset = KittiRawDataset(exact_tree / "raw", None, _augment(), seed=0, exact=True)
+    dataset.set_stage(2)
+    kinds = set()
+    for epoch in range(8):
+        dataset.set_epoch(epoch)
+        for index in range(len(dataset)):
+            sample = dataset[index]
+            changed = bool(sample["flipped"]) or bool(sample["time_swapped"])
+            assert bool(sample["has_stereo"]) and bool(sample["has_gt"]) is not changed
+            kinds.add((bool(sample["flipped"]), bool(sample["time_swapped"])))
+    assert len(kinds) == 4
+    dataset.set_stage(0)
+    dataset.set_epoch(0)
+    assert not any(bool(dataset[i]["time_swapped"]) for i in range(len(dataset)))
