@@ -137,14 +137,15 @@ def build_config(options: dict[str, Any]):
             schedule, stage0_epochs=counts.get(0, schedule.stage0_epochs),
             stage_epochs=(counts.get(1, 0 if 1 not in stages else schedule.stage_epochs[0]),
                           counts.get(2, 0 if 2 not in stages else schedule.stage_epochs[1])))
-    intrinsics = options["real_intrinsics"]
+    intrinsics = [tuple(parse_intrinsics(text).as_array().tolist())
+                  for text in options["real_intrinsics"]]
     settings = {"sup_mix": options["sup_mix"] or 0.0, **parse_loss_settings(options["loss"])}
     sup_mix = settings["sup_mix"]
     data = dataclasses.replace(
         base.data, raw_root=options["data"], split=options["split"],
         exact_gt=0 in stages or sup_mix > 0, real_ratio=options["real_ratio"],
         real_frames=tuple(options["real_frames"]), val_root=options["val_data"],
-        real_intrinsics=tuple(parse_intrinsics(intrinsics).as_array().tolist()) if intrinsics else None)
+        real_intrinsics=(intrinsics[0] if len(intrinsics) == 1 else tuple(intrinsics)) or None)
     if options["workers"] is not None:
         data = dataclasses.replace(data, workers=options["workers"])
     sizes = {field: parse_size(options[key], f"--{key}")
@@ -189,7 +190,9 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
 @click.option("--split", type=click.Path(), help="Raw-frame split list (default: every frame of --data).")
 @click.option("--real-frames", multiple=True, type=click.Path(),
               help="Folder of consecutive monocular frames (repeatable; no stereo loss).")
-@click.option("--real-intrinsics", help="fx,fy,cx,cy of the --real-frames at their size.")
+@click.option("--real-intrinsics", multiple=True,
+              help="fx,fy,cx,cy of the --real-frames at their size: once for all, or once per "
+                   "--real-frames folder, in order.")
 @click.option("--val-data", type=click.Path(), help="KITTI Scene Flow 2015 style root validated every epoch.")
 @click.option("--resize", help="WxH the frames are resized to (paper 800x240, compact 400x120).")
 @click.option("--crop", help="WxH crop the network sees, multiples of 8 (paper 640x192, compact 320x96).")

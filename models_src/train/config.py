@@ -49,7 +49,8 @@ class DataConfig:
         split: a raw-frame split list (e.g. self-mono-sf ``kitti_train.txt``); None = every
             frame t of every drive under ``raw_root`` whose frame t+1 exists.
         real_frames: folders of consecutive monocular frames (no stereo loss for them).
-        real_intrinsics: (fx, fy, cx, cy) of the real frames at their stored size.
+        real_intrinsics: (fx, fy, cx, cy) of the real frames at their stored size, one for
+            every folder, or a tuple of them, one per folder in order.
         val_root: a KITTI Scene Flow 2015 style root for the per-epoch validation, or None.
         resize_wh, crop_wh: (W, H) of the resized frame and of the network's crop.
         workers: DataLoader worker processes per rank.
@@ -64,7 +65,8 @@ class DataConfig:
     raw_root: str | None = None
     split: str | None = None
     real_frames: tuple[str, ...] = ()
-    real_intrinsics: tuple[float, float, float, float] | None = None
+    real_intrinsics: (tuple[float, float, float, float]
+                      | tuple[tuple[float, float, float, float], ...] | None) = None
     val_root: str | None = None
     resize_wh: tuple[int, int] = (800, 240)
     crop_wh: tuple[int, int] = (640, 192)
@@ -80,6 +82,11 @@ class DataConfig:
             raise ValueError(f"crop {self.crop_wh} must fit in the resized size {self.resize_wh}")
         if self.real_frames and self.real_intrinsics is None:
             raise ValueError("real_frames need real_intrinsics (fx, fy, cx, cy)")
+        if self.real_intrinsics is not None:
+            per_folder = self.folder_intrinsics()
+            if any(len(k) != 4 for k in per_folder) or len(per_folder) != len(self.real_frames):
+                raise ValueError(f"real_intrinsics must be one (fx, fy, cx, cy), or one per real "
+                                 f"frame folder ({len(self.real_frames)}); got {self.real_intrinsics}")
         if self.real_ratio is not None:
             if not 0.0 <= self.real_ratio <= 1.0:
                 raise ValueError(f"real_ratio must lie in [0, 1], got {self.real_ratio}")
@@ -87,6 +94,15 @@ class DataConfig:
                 raise ValueError("real_ratio mixes real_frames with raw_root: give both")
         if self.exact_gt and self.raw_root is None:
             raise ValueError("exact_gt reads the ground truth of raw_root: give one")
+
+
+    def folder_intrinsics(self) -> tuple[tuple[float, ...], ...]:
+        """(fx, fy, cx, cy) of each ``real_frames`` folder, in order."""
+        if self.real_intrinsics is None:
+            return ()
+        if all(isinstance(v, (int, float)) for v in self.real_intrinsics):
+            return (tuple(self.real_intrinsics),) * len(self.real_frames)
+        return tuple(tuple(k) for k in self.real_intrinsics)
 
 
 @dataclass(frozen=True)

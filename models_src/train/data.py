@@ -56,8 +56,8 @@ def build_dataset(cfg: DataConfig, seed: int) -> Dataset:
         frames = cfg.split if cfg.split is not None else raw_frames(cfg.raw_root)
         parts.append(KittiRawDataset(cfg.raw_root, frames, augment, seed, cfg.skip_missing,
                                      exact=cfg.exact_gt))
-    for folder in cfg.real_frames:
-        parts.append(MonocularFolderDataset(folder, Intrinsics(*cfg.real_intrinsics), augment, seed,
+    for folder, intrinsics in zip(cfg.real_frames, cfg.folder_intrinsics()):
+        parts.append(MonocularFolderDataset(folder, Intrinsics(*intrinsics), augment, seed,
                                             with_targets=cfg.exact_gt))
     if not parts:
         raise EmrError("no training data: give a raw root (--data) or --real-frames")

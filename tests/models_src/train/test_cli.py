@@ -125,6 +125,17 @@ def test_loss_settings_switch_terms_and_bad_ones_are_refused(raw_root):
             parse_loss_settings((bad,))
 
 
+def test_real_intrinsics_can_be_given_per_folder(raw_root):
+    left = str(raw_root / "2011_09_26" / "2011_09_26_drive_0001_sync" / "image_02" / "data")
+    config = build_config(_options("--real-frames", left, "--real-frames", left,
+                                   "--real-intrinsics", "100,100,50,40",
+                                   "--real-intrinsics", "200,200,80,40"))
+    assert config.data.folder_intrinsics() == ((100, 100, 50, 40), (200, 200, 80, 40))
+    with pytest.raises(ValueError, match="one per real frame folder"):
+        build_config(_options("--real-frames", left, "--real-intrinsics", "1,1,1,1",
+                              "--real-intrinsics", "2,2,2,2"))
+
+
 def test_stage_0_on_a_tree_without_exact_ground_truth_fails_in_one_line(raw_root, tmp_path):
     result = _invoke("--data", str(raw_root), "--stage", "0", "--out", str(tmp_path / "r"), *TINY)
     assert result.exit_code == 2, result.output

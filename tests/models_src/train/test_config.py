@@ -44,6 +44,15 @@ def test_stage_0_has_its_own_rate_and_the_paper_milestones_shift_by_its_epochs(e
     assert learning_rate(schedule, epoch) == pytest.approx(lr, rel=1e-12)
 
 
+def test_real_intrinsics_are_one_for_every_folder_or_one_per_folder():
+    shared = DataConfig(real_frames=("/a", "/b"), real_intrinsics=(1.0, 2.0, 3.0, 4.0))
+    assert shared.folder_intrinsics() == ((1.0, 2.0, 3.0, 4.0),) * 2
+    each = DataConfig(real_frames=("/a", "/b"), real_intrinsics=((1, 2, 3, 4), (5, 6, 7, 8)))
+    assert each.folder_intrinsics() == ((1, 2, 3, 4), (5, 6, 7, 8))
+    config = dataclasses.replace(TrainConfig(), data=each)
+    assert from_dict(json.loads(json.dumps(to_dict(config)))) == config
+
+
 def test_stage_0_epochs_do_not_shift_a_run_without_stage_0():
     schedule = ScheduleConfig(stages=(1, 2), stage0_epochs=7)
     assert stage_plan(schedule) == [(1, 0, 20), (2, 20, 30)]
@@ -93,6 +102,8 @@ def test_from_dict_refuses_unknown_keys():
     lambda: DataConfig(raw_root="/x", real_ratio=0.5),
     lambda: DataConfig(raw_root="/x", real_frames=("/y",), real_intrinsics=(1, 1, 1, 1),
                        real_ratio=1.5),
+    lambda: DataConfig(real_frames=("/y", "/z"), real_intrinsics=((1, 1, 1, 1),)),
+    lambda: DataConfig(real_frames=("/y",), real_intrinsics=(1, 1, 1)),
     lambda: ScheduleConfig(batch_size=0),
     lambda: ScheduleConfig(max_steps=0),
     lambda: DataConfig(crop_wh=(100, 64)),
