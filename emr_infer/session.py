@@ -150,14 +150,35 @@ def _save_optimised(path: Path, target: Path, threads: int | None, providers: li
         Path(tmp).unlink(missing_ok=True)
 
 
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity where the system tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def check_threads(threads: int | None) -> None:
+    """EmrError unless ``threads`` is None or 0 (onnxruntime's default) or 1..usable cores:
+    more threads than cores only spin against each other (64 on 2 cores ran 12x slower)."""
+    if threads is None:
+        return
+    if threads < 0:
+        raise EmrError(f"--threads must be >= 0 (0 = onnxruntime's default), got {threads}")
+    cores = usable_cores()
+    if threads > cores:
+        raise EmrError(f"--threads {threads} is more than the {cores} usable CPU core(s) here; "
+                       f"give 1 to {cores} (or 0 for onnxruntime's default)")
+
+
 def open_session(path: Path, sha256: str, providers: list[str], threads: int | None) -> ort.InferenceSession:
     """An onnxruntime session for ``path``, through the saved optimised graph when possible.
 
     Raises:
-        EmrError: onnxruntime cannot load the file.
+        EmrError: onnxruntime cannot load the file, or ``threads`` is out of range
+            (:func:`check_threads`).
     """
-    if threads is not None and threads < 0:
-        raise EmrError(f"--threads must be >= 0 (0 = onnxruntime's default), got {threads}")
+    check_threads(threads)
     tag = "+".join(p.removesuffix("ExecutionProvider").lower() for p in providers)
     cached = cache_dir() / "optimized" / f"{sha256[:32]}-ort{ort.__version__}-{tag}.onnx"
     level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL

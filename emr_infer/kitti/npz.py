@@ -19,6 +19,37 @@ from emr_infer.errors import EmrError
 from emr_infer.atomic import atomic_write_bytes
 
 
+#: The only globals a pickled object array of arrays needs (numpy 1.x and 2.x module names).
+_ARRAY_GLOBALS = {("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
+                  ("numpy", "ndarray"), ("numpy", "dtype")}
+
+
+class _ArrayUnpickler(pickle.Unpickler):
+    """An unpickler that rebuilds numpy arrays and refuses every other global."""
+
+    def find_class(self, module: str, name: str):
+        if (module, name) not in _ARRAY_GLOBALS:
+            raise pickle.UnpicklingError(f"it holds a pickle that calls {module}.{name}; only "
+                                         f"numpy arrays are read")
+        return super().find_class(module, name)
+
+
+def _read_npy(stream: io.BytesIO) -> np.ndarray:
+    """One ``.npy``: plain arrays without pickle, object arrays with :class:`_ArrayUnpickler`."""
+    version = np.lib.format.read_magic(stream)
+    reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, _, dtype = reader(stream)
+    if not dtype.hasobject:
+        stream.seek(0)
+        return np.lib.format.read_array(stream, allow_pickle=False)
+    array = _ArrayUnpickler(stream).load()
+    if not isinstance(array, np.ndarray) or array.shape != shape:
+        raise ValueError(f"its object array does not match its header (shape {shape})")
+    if not all(isinstance(m, np.ndarray) and m.dtype.kind in "fiu" for m in array.ravel()):
+        raise ValueError("its object array holds something other than numeric arrays")
+    return array
+
+
 def save_depth_npz(path: str | os.PathLike, depths: list[np.ndarray]) -> Path:
     """Write depth maps (each (H, W), metres) as ``data`` of a compressed ``.npz`` (atomically)."""
     maps = [np.asarray(d, dtype=np.float32) for d in depths]
@@ -37,11 +68,13 @@ def save_depth_npz(path: str | os.PathLike, depths: list[np.ndarray]) -> Path:
 def load_depth_npz(path: str | os.PathLike) -> list[np.ndarray]:
     """Read the depth maps of a ``gt_depths.npz``-style file: N float32 (H, W) arrays, metres.
 
-    Object arrays (maps of several sizes) are stored with pickle, as monodepth2 writes them;
-    loading one runs pickle, so load only files you made or trust.
+    Object arrays (maps of several sizes) are stored with pickle, as monodepth2 writes them.
+    They are read with :class:`_ArrayUnpickler`, which rebuilds numpy arrays and nothing else:
+    a pickle that names any other callable (the way a crafted file runs code) is refused.
 
     Raises:
-        EmrError: the file is missing, not an ``.npz``, has no ``data``, or holds no (H, W) maps.
+        EmrError: the file is missing, not an ``.npz``, has no ``data``, holds a pickle of
+            anything but arrays, or holds no (H, W) maps.
     """
     p = Path(path)
     if not p.is_file():
@@ -49,11 +82,13 @@ def load_depth_npz(path: str | os.PathLike) -> list[np.ndarray]:
     if not zipfile.is_zipfile(p):  # np.load would otherwise try the file as a pickle
         raise EmrError(f"cannot read depth archive {p}: not an .npz file")
     try:
-        with np.load(p, allow_pickle=True) as archive:
-            if "data" not in archive.files:
-                raise EmrError(f"{p} has no array 'data' (keys: {', '.join(archive.files) or 'none'})")
-            data = archive["data"]
-    except (OSError, ValueError, zipfile.BadZipFile, pickle.UnpicklingError) as err:
+        with zipfile.ZipFile(p) as archive:
+            names = [n[:-4] for n in archive.namelist() if n.endswith(".npy")]
+            if "data" not in names:
+                raise EmrError(f"{p} has no array 'data' (keys: {', '.join(names) or 'none'})")
+            with archive.open("data.npy") as entry:
+                data = _read_npy(io.BytesIO(entry.read()))
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError) as err:
         raise EmrError(f"cannot read depth archive {p}: {err}") from err
     maps = [np.asarray(m, dtype=np.float32) for m in data] if data.ndim in (1, 3) else []
     if not maps or any(m.ndim != 2 for m in maps):

@@ -41,3 +41,33 @@ def test_not_an_npz(tmp_path):
 def test_missing_archive(tmp_path):
     with pytest.raises(EmrError, match="not found"):
         load_depth_npz(tmp_path / "absent.npz")
+
+
+class _RunsCode:
+    """Pickles as a call of os.makedirs: what a crafted archive would use to run code."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        import os
+
+        return os.makedirs, (self.marker,)
+
+
+def test_a_pickle_that_calls_anything_but_numpy_is_refused_without_running_it(tmp_path):
+    marker = tmp_path / "ran"
+    data = np.empty(2, dtype=object)
+    data[:] = [np.ones((2, 2), np.float32), _RunsCode(marker)]
+    np.savez(tmp_path / "crafted.npz", data=data)
+    with pytest.raises(EmrError, match=r"crafted.npz: it holds a pickle that calls .*makedirs; only numpy arrays"):
+        load_depth_npz(tmp_path / "crafted.npz")
+    assert not marker.exists()
+
+
+def test_an_object_array_of_something_else_is_refused(tmp_path):
+    data = np.empty(2, dtype=object)
+    data[:] = [np.ones((2, 2), np.float32), np.array(["text"])]
+    np.savez(tmp_path / "strings.npz", data=data)
+    with pytest.raises(EmrError, match="holds something other than numeric arrays"):
+        load_depth_npz(tmp_path / "strings.npz")

@@ -110,6 +110,7 @@ def _truncated(tmp_path):
     (lambda t, p: [*p, "--shard", "2/2"], "--shard"),
     (lambda t, p: [*p, "--format", "npz,gif"], "--format"),
     (lambda t, p: [*p, "--baseline", "-1"], "baseline"),
+    (lambda t, p: [*p, "--threads", "100000"], "usable CPU core"),
 ])
 def test_bad_input_is_one_line_and_leaves_nothing(tmp_path, pair, fixture_model, case, match):
     out = tmp_path / "out"

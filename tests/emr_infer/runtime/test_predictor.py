@@ -195,3 +195,15 @@ def test_bundled_model_names_resolve_inside_the_package(tmp_path, monkeypatch):
         resolve_model_path("emr_slow")
     with pytest.raises(EmrError, match="model not found"):
         resolve_model_path("sub/emr_fast")  # a path is never looked up among the bundled names
+
+
+def test_threads_are_bounded_by_the_usable_cores(monkeypatch):
+    from emr_infer import session
+
+    monkeypatch.setattr(session, "usable_cores", lambda: 2)
+    for ok in (None, 0, 1, 2):
+        session.check_threads(ok)
+    with pytest.raises(EmrError, match="--threads 3 is more than the 2 usable CPU core"):
+        session.check_threads(3)
+    with pytest.raises(EmrError, match="must be >= 0"):
+        session.check_threads(-1)
