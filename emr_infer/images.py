@@ -182,15 +182,31 @@ def _stem_ids(paths: Sequence[Path]) -> list[str]:
     return stems if len(set(stems)) == len(stems) else [p.name for p in paths]
 
 
+def check_pair_id(pair_id: str) -> str:
+    """``pair_id`` if it is one plain folder name (the pair's output sub-folder).
+
+    Refused: empty, ``.`` or ``..``, a leading ``.`` (hidden, and the prefix of the writer's
+    ``.NAME.partial-*`` folders), a path separator or drive (``a/b``, ``/x``, ``C:``), a NUL or
+    another control character: any of them would write outside ``-o`` or beside another pair.
+    """
+    bad = (not pair_id or pair_id.startswith(".") or any(c in pair_id for c in "/\\:")
+           or any(ord(c) < 32 for c in pair_id))
+    if bad:
+        raise EmrError(f"pair name {pair_id!r} is not a plain folder name (no path separators, no "
+                       f"leading '.', no '..'); name the pair in the list's third column")
+    return pair_id
+
+
 class FileSource:
     """Pairs of image files known up front (two files, a folder, or a list)."""
 
     def __init__(self, kind: str, pairs: Sequence[tuple[Path, Path, str]]):
         self.kind = kind
         self._pairs = list(pairs)
-        ids = [pair_id for _, _, pair_id in self._pairs]
-        if len(set(ids)) != len(ids):
-            dup = next(i for i in ids if ids.count(i) > 1)
+        ids = [check_pair_id(pair_id) for _, _, pair_id in self._pairs]
+        folded = [i.casefold() for i in ids]  # one folder on case-insensitive file systems
+        if len(set(folded)) != len(folded):
+            dup = next(i for i, f in zip(ids, folded) if folded.count(f) > 1)
             raise EmrError(f"two pairs would share the output name {dup!r}; name the pairs in a list's third column")
 
     def __len__(self) -> int:

@@ -132,6 +132,24 @@ def test_bad_pair_lists(tmp_path, text, match):
         open_source([lst])
 
 
+@pytest.mark.parametrize("name", ["../../escaped", "/tmp/absolute", "./x", "..", ".hidden", "a/b",
+                                  "a\\b", "C:x"])
+def test_pair_names_that_would_leave_the_output_folder_are_refused(tmp_path, name):
+    _frames(tmp_path, ["a.png", "b.png"])
+    lst = tmp_path / "pairs.txt"
+    lst.write_text(f"a.png b.png '{name}'\n")
+    with pytest.raises(EmrError, match="is not a plain folder name"):
+        open_source([lst])
+
+
+def test_pair_names_that_differ_only_in_case_are_refused(tmp_path):
+    _frames(tmp_path, ["a.png", "b.png", "c.png"])
+    lst = tmp_path / "pairs.txt"
+    lst.write_text("a.png b.png Run\nb.png c.png run\n")
+    with pytest.raises(EmrError, match="share the output name 'Run'"):
+        open_source([lst])
+
+
 def _video(path, frames=5):
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (96, 64))
     assert writer.isOpened()

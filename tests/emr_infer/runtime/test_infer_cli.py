@@ -98,7 +98,15 @@ def _truncated(tmp_path):
     return str(path)
 
 
+def _pair_list(tmp_path, pair, name):
+    path = tmp_path / "pairs.txt"
+    path.write_text(f"'{pair[0]}' '{pair[1]}' '{name}'\n")
+    return str(path)
+
+
 @pytest.mark.parametrize("case, match", [
+    (lambda t, p: [_pair_list(t, p, "../../escaped")], "not a plain folder name"),
+    (lambda t, p: [_pair_list(t, p, str(t / "absolute"))], "not a plain folder name"),
     (lambda t, p: [t / "missing.png", p[1]], "input not found"),
     (lambda t, p: [_truncated(t), p[1]], "truncated"),
     (lambda t, p: [p[0], _frame(t / "wide.png", 210, 80)], "differ in size"),
