@@ -144,6 +144,23 @@ def _write_all(folder: Path, prediction: Prediction, image1: np.ndarray, formats
     (folder / MARKER).write_text(json.dumps(record, indent=2))
 
 
+class NonFiniteOutput(EmrError):
+    """The model produced NaN or inf for a pair: nothing of that pair is written."""
+
+
+#: The prediction's arrays that must be finite to be written.
+ARRAY_FIELDS = ("depth1", "depth2", "disparity1", "disparity2", "se3_field", "ego_motion", "rigidity",
+                "flow", "depth_change", "scene_flow")
+
+
+def check_finite(prediction: Prediction, name: str) -> None:
+    """:class:`NonFiniteOutput` naming the pair and the fields when an output holds NaN or inf."""
+    bad = [field for field in ARRAY_FIELDS if not np.isfinite(getattr(prediction, field)).all()]
+    if bad:
+        raise NonFiniteOutput(f"the model produced NaN or inf in {', '.join(bad)} for {name}; nothing "
+                              f"of it was written")
+
+
 def write_result(folder: str | os.PathLike, prediction: Prediction, image1: np.ndarray,
                  formats: Sequence[str] = DEFAULT_FORMATS, info: Mapping[str, object] | None = None) -> Path:
     """Write one pair's result folder atomically.
@@ -159,9 +176,11 @@ def write_result(folder: str | os.PathLike, prediction: Prediction, image1: np.n
         The result folder.
 
     Raises:
+        NonFiniteOutput: an output holds NaN or inf (nothing is written).
         EmrError: the destination holds something else, or a write fails (nothing is left).
     """
     dest = Path(folder)
+    check_finite(prediction, str(dest))
     if result_state(dest, formats) != "absent":
         raise EmrError(f"output folder {dest} exists and is not empty; remove it or choose another -o")
     try:

@@ -114,10 +114,12 @@ def pair_progress():
 
 
 def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camera, formats: tuple[str, ...],
-         threads: int | None, providers: list[str] | None, shard_text: str) -> tuple[int, int]:
+         threads: int | None, providers: list[str] | None, shard_text: str) -> tuple[int, int, list[str]]:
+    """Run the pairs; returns (written, already complete, one line per pair whose outputs were
+    not finite: those are reported and skipped, the others go on)."""
     from emr_infer import __version__
     from emr_infer.images import FileSource, Shard, open_source
-    from emr_infer.outputs import result_state, write_result
+    from emr_infer.outputs import NonFiniteOutput, result_state, write_result
     from emr_infer.predictor import Predictor
 
     shard = Shard.parse(shard_text)
@@ -126,6 +128,7 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
     single = isinstance(source, FileSource) and source.kind == "pair"
     total = sum(shard.selects(i) for i in range(len(source)))
     written = skipped = 0
+    failed: list[str] = []
     with pair_progress() as progress:
         task = progress.add_task("emr infer", total=total or None)
         for pair in source.pairs(shard):
@@ -148,10 +151,15 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
                         "model": {"path": str(predictor.info.path), "sha256": predictor.info.sha256,
                                   "iters": predictor.info.iters, "precision": predictor.info.precision,
                                   "training": predictor.info.training}}
-                write_result(dest, prediction, image1, formats, info)
-                written += 1
+                try:
+                    write_result(dest, prediction, image1, formats, info)
+                    written += 1
+                except NonFiniteOutput as err:
+                    if single:
+                        raise
+                    failed.append(f"{pair.spec.pair_id}: {err}")
             progress.advance(task)
-    return written, skipped
+    return written, skipped, failed
 
 
 @click.command("infer")
@@ -182,5 +190,10 @@ def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: 
     camera = resolve_camera(intrinsics, calib, baseline)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers else None
     with warnings_to_stderr():
-        written, skipped = _run(inputs, output, model, camera, formats, threads, provider_list, shard_text)
+        written, skipped, failed = _run(inputs, output, model, camera, formats, threads, provider_list,
+                                        shard_text)
     click.echo(f"emr: {written} pair(s) written, {skipped} already complete, in {output}")
+    if failed:
+        for line in failed:
+            click.echo(f"emr: failed: {line}", err=True)
+        raise EmrError(f"{len(failed)} pair(s) failed (listed above); the others were written")

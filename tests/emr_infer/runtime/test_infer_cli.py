@@ -186,3 +186,30 @@ def test_bad_calibration_files(tmp_path, text):
     path.write_text(text)
     with pytest.raises(EmrError, match="calib"):
         read_camera_file(path)
+
+
+def test_a_pair_with_non_finite_outputs_is_listed_and_the_batch_goes_on(tmp_path, fixture_model, monkeypatch):
+    from emr_infer.predictor import Predictor
+
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    for i in range(4):
+        _frame(folder / f"{i}.png", seed=i)
+    original = Predictor.predict
+    calls = []
+
+    def predict(self, *args, **kwargs):
+        result = original(self, *args, **kwargs)
+        calls.append(1)
+        if len(calls) == 2:
+            result.depth1[0, 0] = np.nan
+        return result
+
+    monkeypatch.setattr(Predictor, "predict", predict)
+    out = tmp_path / "out"
+    result = _infer(folder, "-o", out, "--model", fixture_model)
+    assert result.exit_code == 2
+    assert "emr: failed: 1: the model produced NaN or inf in depth1" in result.stderr
+    assert result.stderr.strip().splitlines()[-1] == ("emr: error: 1 pair(s) failed (listed above); "
+                                                      "the others were written")
+    assert sorted(p.name for p in out.iterdir()) == ["0", "2"]

@@ -100,3 +100,15 @@ def test_parse_formats():
 def test_bad_formats(text):
     with pytest.raises(EmrError, match="--format"):
         parse_formats(text)
+
+
+@pytest.mark.parametrize("field", ["depth1", "ego_motion", "flow"])
+def test_non_finite_outputs_are_an_error_naming_the_pair_and_nothing_is_written(tmp_path, prediction, frames, field):
+    import dataclasses
+
+    broken = np.array(getattr(prediction, field), copy=True)
+    broken.flat[0] = np.nan if field != "flow" else np.inf
+    bad = dataclasses.replace(prediction, **{field: broken})
+    with pytest.raises(outputs.NonFiniteOutput, match=f"NaN or inf in {field} for .*pair7; nothing"):
+        write_result(tmp_path / "pair7", bad, frames[0], ALL)
+    assert list(tmp_path.iterdir()) == []
