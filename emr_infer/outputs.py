@@ -19,10 +19,15 @@ written last, ``emr_result.json`` (inputs, model, intrinsics, formats and file l
 are at the frames' resolution.
 
 Atomicity: files go to a hidden sibling ``.NAME.partial-XXXX`` that is renamed to ``NAME`` at
-the end, so a failed run leaves nothing and a finished result is never overwritten. A folder
-is complete when its ``emr_result.json`` lists every file of the requested groups and they
-exist; :func:`result_state` tells the caller to skip it (resume). A hard-killed process may
-leave a ``.NAME.partial-*`` folder behind; it is never read and may be deleted.
+the end, so a failed run leaves nothing. A folder is complete when its ``emr_result.json``
+lists every file of the requested groups and they exist; :func:`result_state` tells the caller
+to skip it (resume). ``emr_result.json`` also holds the run's ``inputs`` fingerprint
+(:func:`input_fingerprint`: each frame's path, size and modification time, the intrinsics and
+baseline options, the model's hash); a result of this toolkit whose fingerprint differs from
+the current run's (other frames, options or model), or that lacks a requested group, is stale and is
+replaced (``write_result(..., replace=True)``: the new folder is built beside it and swapped
+in), never kept as if it answered the new question. A hard-killed process may leave a
+``.NAME.partial-*`` folder behind; it is never read and may be deleted.
 """
 
 from __future__ import annotations
@@ -119,6 +124,43 @@ def result_state(folder: Path, formats: Sequence[str]) -> str:
     return "complete" if all(n in listed and (folder / n).is_file() for n in needed) else "other"
 
 
+def result_record(folder: Path) -> dict | None:
+    """The ``emr_result.json`` of a result this toolkit wrote, or None (absent, foreign)."""
+    try:
+        record = json.loads((Path(folder) / MARKER).read_text())
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) and isinstance(record.get("files"), list) else None
+
+
+def _frame_stamp(label: str) -> dict[str, object]:
+    """Path, size and modification time of a frame (a video's file for ``VIDEO#frame=K``)."""
+    path = Path(label.split("#frame=", 1)[0])
+    try:
+        stat = path.stat()
+    except OSError:
+        return {"frame": label}
+    return {"frame": label, "path": str(path.resolve()), "bytes": stat.st_size,
+            "mtime_ns": stat.st_mtime_ns}
+
+
+def input_fingerprint(frame1: str, frame2: str, intrinsics: Sequence[float] | None,
+                      baseline: float | None, model_sha256: str) -> dict[str, object]:
+    """What a result answers: the frames (path, size, mtime), the intrinsics and baseline as
+    the options gave them (None = derived from the frames) and the model's hash. The output
+    groups are not part of it: :func:`result_state` says whether a result holds them all."""
+    return {"frame1": _frame_stamp(frame1), "frame2": _frame_stamp(frame2),
+            "intrinsics": None if intrinsics is None else [float(v) for v in intrinsics],
+            "baseline": None if baseline is None else float(baseline),
+            "model_sha256": model_sha256}
+
+
+def is_current(folder: Path, fingerprint: Mapping[str, object]) -> bool:
+    """Whether the result in ``folder`` was written for exactly ``fingerprint``."""
+    record = result_record(folder)
+    return record is not None and record.get("inputs") == json.loads(json.dumps(fingerprint))
+
+
 def ego_motion_record(T_ego: np.ndarray) -> dict[str, object]:
     """The ``ego_motion.json`` content for a (4, 4) T_ego."""
     T = np.asarray(T_ego, np.float64)
@@ -162,7 +204,8 @@ def check_finite(prediction: Prediction, name: str) -> None:
 
 
 def write_result(folder: str | os.PathLike, prediction: Prediction, image1: np.ndarray,
-                 formats: Sequence[str] = DEFAULT_FORMATS, info: Mapping[str, object] | None = None) -> Path:
+                 formats: Sequence[str] = DEFAULT_FORMATS, info: Mapping[str, object] | None = None,
+                 replace: bool = False) -> Path:
     """Write one pair's result folder atomically.
 
     Args:
@@ -170,7 +213,9 @@ def write_result(folder: str | os.PathLike, prediction: Prediction, image1: np.n
         prediction: the pair's outputs at the frames' resolution.
         image1: (H, W, 3) uint8 RGB frame 1 (overlay and point colours).
         formats: groups of :data:`FORMAT_GROUPS`.
-        info: extra JSON-able fields for ``emr_result.json`` (frames, model, ...).
+        info: extra JSON-able fields for ``emr_result.json`` (frames, model, ``inputs``, ...).
+        replace: the destination may hold a (stale) result of this toolkit, which the new one
+            replaces: it is moved aside only once the new folder is complete, then removed.
 
     Returns:
         The result folder.
@@ -181,7 +226,8 @@ def write_result(folder: str | os.PathLike, prediction: Prediction, image1: np.n
     """
     dest = Path(folder)
     check_finite(prediction, str(dest))
-    if result_state(dest, formats) != "absent":
+    stale = replace and result_record(dest) is not None
+    if result_state(dest, formats) != "absent" and not stale:
         raise EmrError(f"output folder {dest} exists and is not empty; remove it or choose another -o")
     try:
         dest.parent.mkdir(parents=True, exist_ok=True)
@@ -191,7 +237,13 @@ def write_result(folder: str | os.PathLike, prediction: Prediction, image1: np.n
         raise EmrError(f"cannot create output folder next to {dest}: {err.strerror or err}") from err
     try:
         _write_all(tmp, prediction, image1, formats, info or {})
-        os.rename(tmp, dest)
+        if stale:
+            old = dest.parent / f".{dest.name}.stale-{uuid.uuid4().hex[:8]}"
+            os.rename(dest, old)
+            os.rename(tmp, dest)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, dest)
     except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)
         if isinstance(err, OSError):

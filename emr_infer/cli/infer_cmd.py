@@ -119,7 +119,8 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
     not finite: those are reported and skipped, the others go on)."""
     from emr_infer import __version__
     from emr_infer.images import FileSource, Shard, open_source
-    from emr_infer.outputs import NonFiniteOutput, result_state, write_result
+    from emr_infer.outputs import (NonFiniteOutput, input_fingerprint, is_current, result_record,
+                                   result_state, write_result)
     from emr_infer.predictor import Predictor
 
     shard = Shard.parse(shard_text)
@@ -134,12 +135,20 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
         for pair in source.pairs(shard):
             dest = output if single else output / pair.spec.pair_id
             state = result_state(dest, formats)
-            if state == "other":
+            ours = result_record(dest) is not None
+            if state == "other" and not ours:
                 raise EmrError(f"output folder {dest} exists and is not a complete result for --format "
                                f"{','.join(formats)}; remove it or choose another -o")
-            if state == "complete":
+            fingerprint = input_fingerprint(
+                pair.spec.first, pair.spec.second,
+                None if camera.intrinsics is None else camera.intrinsics.as_array().tolist(),
+                camera.baseline, predictor.info.sha256)
+            if state == "complete" and is_current(dest, fingerprint):
                 skipped += 1
             else:
+                if ours:
+                    click.echo(f"emr: {dest} holds a result of other inputs, options or model; "
+                               f"recomputing it", err=True)
                 image1, image2 = pair.load()
                 size_wh = (image1.shape[1], image1.shape[0])
                 if camera.size_wh is not None and camera.size_wh != size_wh:
@@ -147,12 +156,12 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
                                    f"{pair.spec.first} is {size_wh[0]}x{size_wh[1]}")
                 prediction = predictor.predict(image1, image2, camera.intrinsics, camera.baseline)
                 info = {"emr_version": __version__, "pair_id": pair.spec.pair_id, "frame1": pair.spec.first,
-                        "frame2": pair.spec.second,
+                        "frame2": pair.spec.second, "inputs": fingerprint,
                         "model": {"path": str(predictor.info.path), "sha256": predictor.info.sha256,
                                   "iters": predictor.info.iters, "precision": predictor.info.precision,
                                   "training": predictor.info.training}}
                 try:
-                    write_result(dest, prediction, image1, formats, info)
+                    write_result(dest, prediction, image1, formats, info, replace=ours)
                     written += 1
                 except NonFiniteOutput as err:
                     if single:

@@ -58,6 +58,47 @@ def test_a_complete_result_is_skipped(tmp_path, pair, fixture_model):
     assert (out / "depth1.npy").stat().st_mtime_ns == stamp
 
 
+@pytest.mark.parametrize("change", [
+    lambda t, p: ([_frame(t / "other.png", seed=9), p[1]], []),         # another frame 1
+    lambda t, p: (list(p), ["--intrinsics", "116,116,99.5,39.5"]),      # other intrinsics
+    lambda t, p: (list(p), ["--baseline", "0.3"]),                      # another baseline
+    lambda t, p: (list(p), ["--format", "npz,kitti"]),                  # more output groups
+])
+def test_a_result_of_other_inputs_is_recomputed_not_kept(tmp_path, pair, fixture_model, change):
+    out = tmp_path / "out"
+    assert _infer(*pair, "-o", out, "--model", fixture_model, "--format", "npz").exit_code == 0
+    frames, options = change(tmp_path, pair)
+    options = options if "--format" in options else [*options, "--format", "npz"]
+    result = _infer(*frames, "-o", out, "--model", fixture_model, *options)
+    assert result.exit_code == 0, result.output
+    assert "1 pair(s) written, 0 already complete" in result.output
+    assert "holds a result of other inputs, options or model; recomputing it" in result.stderr
+    record = json.loads((out / "emr_result.json").read_text())
+    assert record["frame1"] == str(frames[0])
+    assert not list(tmp_path.glob(".out.*"))
+    again = _infer(*frames, "-o", out, "--model", fixture_model, *options)
+    assert "0 pair(s) written, 1 already complete" in again.output
+    fewer = _infer(*frames, "-o", out, "--model", fixture_model, *options[:-2], "--format", "npz")
+    assert "0 pair(s) written, 1 already complete" in fewer.output  # a subset of what it holds
+
+
+def test_a_failed_recompute_keeps_the_old_result(tmp_path, pair, fixture_model, monkeypatch):
+    from emr_infer import outputs
+
+    out = tmp_path / "out"
+    assert _infer(*pair, "-o", out, "--model", fixture_model, "--format", "npz").exit_code == 0
+    before = (out / "depth1.npy").read_bytes()
+
+    def fail(*args):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setitem(outputs._WRITERS, "depth1.npy", fail)
+    result = _infer(*pair, "-o", out, "--model", fixture_model, "--format", "npz", "--baseline", "0.3")
+    assert result.exit_code == 2 and "No space left on device" in result.stderr
+    assert (out / "depth1.npy").read_bytes() == before
+    assert not list(tmp_path.glob(".out.*"))
+
+
 def test_shards_of_a_folder_write_every_pair_once(tmp_path, fixture_model):
     frames = tmp_path / "seq"
     frames.mkdir()
