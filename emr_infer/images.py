@@ -78,6 +78,8 @@ def load_image(source: str | os.PathLike | np.ndarray, name: str | None = None) 
         data = path.read_bytes()
     except OSError as err:
         raise EmrError(f"cannot read image {path}: {err.strerror or err}") from err
+    if not data:
+        raise EmrError(f"cannot read image {path}: the file is empty (0 bytes)")
     _check_not_truncated(data, str(path))
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:

@@ -91,7 +91,7 @@ def card(model: str | None, synthetic_tree: Path | None, count: int | None, seed
         click.echo(f"note: {note}")
     if json_path is not None:
         payload = {"model": result.model, "model_sha256": result.model_sha256, "notes": list(result.notes),
-                   **{k: (None if math.isnan(v) else v) for k, v in result.metrics.items()}}
+                   **{k: (None if not math.isfinite(v) else v) for k, v in result.metrics.items()}}
         atomic_write_text(json_path, json.dumps(payload, indent=2, allow_nan=False) + "\n")
     if markdown_path is not None:
         atomic_write_text(markdown_path, model_card.to_markdown(result))

@@ -68,12 +68,12 @@ def _fmt(value: float | None, digits: int = 2) -> str:
 
 
 def _json_safe(value: object) -> object:
-    """NaN (e.g. t_err of a sequence without segments) -> None, in nested dicts and lists."""
+    """NaN (e.g. t_err of a sequence without segments) and inf -> None, in nested dicts and lists."""
     if isinstance(value, dict):
         return {k: _json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_json_safe(v) for v in value]
-    return None if isinstance(value, float) and math.isnan(value) else value
+    return None if isinstance(value, float) and not math.isfinite(value) else value
 
 
 def _write_json(path: Path | None, payload: dict) -> None:

@@ -292,3 +292,12 @@ def test_module_entry_point_reports_one_line_and_exit_2(tmp_path):
     )
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [f"emr: error: KITTI Scene Flow 2015 root folder not found: {tmp_path / 'absent'}"]
+
+
+def test_json_output_turns_nan_and_infinite_values_into_null():
+    import json
+
+    from emr_infer.cli.eval_cmd import _json_safe
+
+    payload = {"a": float("nan"), "b": [float("inf"), -float("inf"), 1.5], "c": {"d": np.float64("inf")}}
+    assert json.dumps(_json_safe(payload), allow_nan=False) == '{"a": null, "b": [null, null, 1.5], "c": {"d": null}}'

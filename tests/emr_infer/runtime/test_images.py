@@ -212,3 +212,9 @@ def test_bad_shard_strings(text):
 
 def test_shard_string():
     assert Shard.parse(" 2 / 5 ") == Shard(2, 5)
+
+
+def test_an_empty_image_file_is_one_clear_error(tmp_path):
+    (tmp_path / "empty.png").write_bytes(b"")
+    with pytest.raises(EmrError, match="empty.png: the file is empty"):
+        load_image(tmp_path / "empty.png")

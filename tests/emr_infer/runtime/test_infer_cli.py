@@ -139,6 +139,12 @@ def _truncated(tmp_path):
     return str(path)
 
 
+def _empty(tmp_path):
+    path = tmp_path / "empty.png"
+    path.write_bytes(b"")
+    return str(path)
+
+
 def _pair_list(tmp_path, pair, name):
     path = tmp_path / "pairs.txt"
     path.write_text(f"'{pair[0]}' '{pair[1]}' '{name}'\n")
@@ -150,6 +156,7 @@ def _pair_list(tmp_path, pair, name):
     (lambda t, p: [_pair_list(t, p, str(t / "absolute"))], "not a plain folder name"),
     (lambda t, p: [t / "missing.png", p[1]], "input not found"),
     (lambda t, p: [_truncated(t), p[1]], "truncated"),
+    (lambda t, p: [_empty(t), p[1]], "the file is empty"),
     (lambda t, p: [p[0], _frame(t / "wide.png", 210, 80)], "differ in size"),
     (lambda t, p: [_frame(t / "s1.png", 60, 30), _frame(t / "s2.png", 60, 30)], "smaller than the minimum"),
     (lambda t, p: [*p, "--intrinsics", "700,700,300"], "--intrinsics expects"),
