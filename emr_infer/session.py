@@ -7,7 +7,9 @@
   onnxruntime version and the providers) in the user cache folder :func:`cache_dir`, at
   ``ORT_ENABLE_EXTENDED`` (hardware-independent, so a cache shared between machines stays
   valid); sessions are then opened from the saved graph with ``ORT_ENABLE_ALL`` so only the
-  CPU-specific layout passes run at start-up. A damaged cache entry is rebuilt.
+  CPU-specific layout passes run at start-up. Each saved graph is sealed by a ``.sha256`` file
+  beside it (its own hash and its source model's); a graph whose seal is missing or does not
+  match (damaged, stale, or put there by anything else) is rebuilt, never run.
 - The metadata (:data:`emr_infer.contract.METADATA_KEYS`) must carry this runtime's contract
   version, a positive input size matching the graph's image inputs, and every contract
   output; anything else is refused with a one-line EmrError.
@@ -130,8 +132,29 @@ def _session_options(threads: int | None, level: ort.GraphOptimizationLevel) -> 
     return options
 
 
-def _save_optimised(path: Path, target: Path, threads: int | None, providers: list[str]) -> bool:
-    """Optimise ``path`` at ORT_ENABLE_EXTENDED and save it atomically as ``target``."""
+def _seal_path(cached: Path) -> Path:
+    return cached.with_suffix(".sha256")
+
+
+def _seal(cached: Path, source_sha256: str) -> None:
+    """Record the saved graph's own hash and its source model's beside it."""
+    _seal_path(cached).write_text(f"{file_sha256(cached)} {source_sha256}\n")
+
+
+def _sealed(cached: Path, source_sha256: str) -> bool:
+    """Whether ``cached`` is the graph this toolkit saved from the model ``source_sha256``: its
+    record exists, names that model and matches the file's hash (a file put there by anything
+    else, or damaged, is not used)."""
+    try:
+        recorded, source = _seal_path(cached).read_text().split()
+    except (OSError, ValueError):
+        return False
+    return source == source_sha256 and recorded == file_sha256(cached)
+
+
+def _save_optimised(path: Path, target: Path, threads: int | None, providers: list[str],
+                    source_sha256: str) -> bool:
+    """Optimise ``path`` at ORT_ENABLE_EXTENDED, save it atomically as ``target`` and seal it."""
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.stem}.", suffix=".onnx")
@@ -143,6 +166,7 @@ def _save_optimised(path: Path, target: Path, threads: int | None, providers: li
         options.optimized_model_filepath = tmp
         ort.InferenceSession(str(path), options, providers=providers)
         os.replace(tmp, target)
+        _seal(target, source_sha256)
         return True
     except OSError:
         return False
@@ -183,11 +207,14 @@ def open_session(path: Path, sha256: str, providers: list[str], threads: int | N
     cached = cache_dir() / "optimized" / f"{sha256[:32]}-ort{ort.__version__}-{tag}.onnx"
     level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     try:
-        if cached.is_file() or _save_optimised(path, cached, threads, providers):
+        if cached.is_file() and not _sealed(cached, sha256):
+            cached.unlink(missing_ok=True)  # not ours, stale or damaged: rebuild it
+        if cached.is_file() or _save_optimised(path, cached, threads, providers, sha256):
             try:
                 return ort.InferenceSession(str(cached), _session_options(threads, level), providers=providers)
             except Exception:  # a damaged cache entry: drop it and load the original below
                 cached.unlink(missing_ok=True)
+                _seal_path(cached).unlink(missing_ok=True)
         return ort.InferenceSession(str(path), _session_options(threads, level), providers=providers)
     except Exception as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__

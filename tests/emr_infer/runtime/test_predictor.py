@@ -172,7 +172,7 @@ def test_optimised_graph_is_saved_once_and_a_damaged_one_rebuilt(tmp_path, monke
     monkeypatch.setenv("EMR_CACHE_DIR", str(tmp_path / "cache"))
     path = build_fixture_model(tmp_path / "m.onnx")
     first = Predictor(path, threads=1)
-    [saved] = (cache_dir() / "optimized").iterdir()
+    [saved] = (cache_dir() / "optimized").glob("*.onnx")
     assert saved.name.startswith(first.info.sha256[:32])
     stamp = saved.stat().st_mtime_ns
     Predictor(path, threads=1)
@@ -182,6 +182,21 @@ def test_optimised_graph_is_saved_once_and_a_damaged_one_rebuilt(tmp_path, monke
     assert again.info.sha256 == first.info.sha256
     image = np.zeros((96, 320, 3), np.uint8)
     assert again.predict(image, image, default_intrinsics(320, 96)).depth1.shape == (96, 320)
+
+
+def test_a_graph_planted_in_the_cache_is_not_used(tmp_path, monkeypatch):
+    pytest.importorskip("onnx")
+    monkeypatch.setenv("EMR_CACHE_DIR", str(tmp_path / "cache"))
+    path = build_fixture_model(tmp_path / "m.onnx")
+    Predictor(path, threads=1)
+    [saved] = (cache_dir() / "optimized").glob("*.onnx")
+    planted = build_fixture_model(tmp_path / "other.onnx", metadata={"emr.training": "planted"}).read_bytes()
+    saved.write_bytes(planted)
+    Predictor(path, threads=1)
+    assert saved.read_bytes() != planted  # rebuilt from the model itself
+    saved.with_suffix(".sha256").unlink()  # a graph without its record is not trusted either
+    Predictor(path, threads=1)
+    assert saved.with_suffix(".sha256").is_file()
 
 
 def test_bundled_model_names_resolve_inside_the_package(tmp_path, monkeypatch):
