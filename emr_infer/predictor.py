@@ -123,10 +123,22 @@ def resolve_intrinsics(intrinsics: IntrinsicsLike | None, size_wh: tuple[int, in
             intrinsics = Intrinsics(*map(float, values))
         except ValueError as err:
             raise EmrError(f"bad intrinsics: {err}") from None
+    limit = MAX_FOCAL_PER_PIXEL * max(width, height)
+    if max(intrinsics.fx, intrinsics.fy) > limit:
+        raise EmrError(f"focal length {max(intrinsics.fx, intrinsics.fy):g} px is beyond {limit:g} "
+                       f"({MAX_FOCAL_PER_PIXEL} x the frames' larger side, a field of view under "
+                       f"0.06 degrees); give intrinsics in pixels of the frames")
     if not (-0.5 <= intrinsics.cx <= width - 0.5 and -0.5 <= intrinsics.cy <= height - 0.5):
         raise EmrError(f"principal point ({intrinsics.cx:g}, {intrinsics.cy:g}) lies outside the "
                        f"{width}x{height} frames; give intrinsics at the frames' resolution")
     return intrinsics
+
+
+#: Largest focal length accepted, per pixel of the frames' larger side (fx = 1000 W is a field
+#: of view of 0.057 degrees; larger values are a unit mistake and overflow the graph's float32).
+MAX_FOCAL_PER_PIXEL = 1000
+#: Largest stereo baseline accepted, metres (the depth unit is fx B / disparity in float32).
+MAX_BASELINE = 100.0
 
 
 def resolve_baseline(baseline: float | None) -> float:
@@ -136,6 +148,8 @@ def resolve_baseline(baseline: float | None) -> float:
     value = float(baseline)
     if not np.isfinite(value) or value <= 0:
         raise EmrError(f"baseline must be a positive number of metres, got {baseline}")
+    if value > MAX_BASELINE:
+        raise EmrError(f"baseline {baseline} m is beyond {MAX_BASELINE:g} m; give it in metres")
     return value
 
 

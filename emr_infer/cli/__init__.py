@@ -2,7 +2,7 @@
 
 Subcommands load lazily, so ``emr --help`` and the torch-free commands never import torch
 or a model. Errors a user can cause (:class:`emr_infer.errors.EmrError`) end in one line on
-stderr and exit code 2.
+stderr and exit code 2; Ctrl-C ends in ``emr: interrupted`` and exit code 130 (128 + SIGINT).
 """
 
 from __future__ import annotations
@@ -53,6 +53,9 @@ class LazyGroup(click.Group):
         except EmrError as err:
             click.echo(f"emr: error: {err}", err=True)
             sys.exit(err.exit_code)
+        except KeyboardInterrupt:  # Ctrl-C, also while a subcommand is importing its modules
+            click.echo("emr: interrupted", err=True)
+            sys.exit(130)
 
 
 @click.group(cls=LazyGroup, lazy=SUBCOMMANDS, context_settings={"help_option_names": ["-h", "--help"]})

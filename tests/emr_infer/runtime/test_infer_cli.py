@@ -166,6 +166,8 @@ def _pair_list(tmp_path, pair, name):
     (lambda t, p: [*p, "--shard", "2/2"], "--shard"),
     (lambda t, p: [*p, "--format", "npz,gif"], "--format"),
     (lambda t, p: [*p, "--baseline", "-1"], "baseline"),
+    (lambda t, p: [*p, "--baseline", "1e39"], "is beyond 100 m"),
+    (lambda t, p: [*p, "--intrinsics", "1e20,1e20,99.5,39.5"], "focal length 1e+20 px is beyond"),
     (lambda t, p: [*p, "--threads", "100000"], "usable CPU core"),
 ])
 def test_bad_input_is_one_line_and_leaves_nothing(tmp_path, pair, fixture_model, case, match):
@@ -261,3 +263,13 @@ def test_a_pair_with_non_finite_outputs_is_listed_and_the_batch_goes_on(tmp_path
     assert result.stderr.strip().splitlines()[-1] == ("emr: error: 1 pair(s) failed (listed above); "
                                                       "the others were written")
     assert sorted(p.name for p in out.iterdir()) == ["0", "2"]
+
+
+def test_ctrl_c_exits_130_in_one_line(tmp_path, pair, monkeypatch):
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("emr_infer.cli.infer_cmd._run", interrupted)
+    result = _infer(*pair, "-o", tmp_path / "out")
+    assert result.exit_code == 130
+    assert result.stderr.strip() == "emr: interrupted"
