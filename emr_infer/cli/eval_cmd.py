@@ -7,8 +7,8 @@
   makes the predictions (:mod:`emr_infer.evaluate_model`): ``--split training --data ROOT``,
   ``--split eigen --data RAW_ROOT --split-file LIST --gt GT.npz``, ``--split odometry --data
   ODOM_ROOT --seq 09 10``; ``--write-pred`` keeps the predictions as files ``--pred`` reads.
-  Exactly one of ``--pred`` and ``--model``; an option the chosen split and mode do not read
-  is refused.
+  At most one of ``--pred`` and ``--model``; with neither, the bundled model runs (as in
+  ``emr infer``); an option the chosen split and mode do not read is refused.
 - ``emr eval eigen-gt --raw ROOT --split-file test_files.txt --out GT.npz``: the Eigen GT
   from KITTI raw velodyne scans.
 
@@ -317,7 +317,8 @@ def eval_group() -> None:
               help="Also write the numbers to this JSON file.")
 @click.pass_context
 def kitti_command(ctx: click.Context, **options) -> None:
-    """Evaluate on KITTI: prediction files (--pred) or a model run over the data (--model).
+    """Evaluate on KITTI: prediction files (--pred) or a model run over the data (--model;
+    without either, the bundled model).
 
     \b
     emr eval kitti --split training --data ROOT (--pred DIR | --model M [--ids ...] [--write-pred DIR])
@@ -327,7 +328,7 @@ def kitti_command(ctx: click.Context, **options) -> None:
     if options["pred"] and options["model"]:
         raise EmrError("give either --pred (score prediction files) or --model (run a model), not both")
     if not options["pred"] and not options["model"]:
-        raise EmrError("give --pred FILES to score predictions, or --model M (a file or 'default') to run a model")
+        options["model"] = "default"  # the bundled model, as emr infer and emr odometry use it
     mode = "model" if options["model"] else "files"
     _check_options(ctx, mode, options["split"])
     options["seq"] = tuple(options["seq"]) + tuple(options.pop("more_seq"))

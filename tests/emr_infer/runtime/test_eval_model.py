@@ -212,12 +212,20 @@ def test_odometry_two_sequences_after_one_seq_flag(tmp_path, odometry_tree, fixt
     assert metrics["ate"] == pytest.approx(np.sqrt(5 * ate_09**2 / 8), rel=1e-6)  # RMSE over all frames
 
 
+def test_without_pred_or_model_the_bundled_model_is_scored(tmp_path, sceneflow_tree):
+    out = tmp_path / "m.json"
+    result = run("eval", "kitti", "--split", "training", "--data", sceneflow_tree, "--threads", "1",
+                 "--ids", "0", "--json", out)
+    assert result.exit_code == 0, result.output
+    assert "emr_compact_n12" in json.loads(out.read_text())["model"]["path"]
+
+
 @pytest.mark.parametrize(
     "args, fragment",
     [
         (("--split", "training", "--data", "{tree}", "--model", "{tmp}/absent.onnx"), "model not found"),
         (("--split", "training", "--data", "{tree}", "--model", "{model}", "--pred", "{tmp}"), "not both"),
-        (("--split", "training", "--data", "{tree}"), "give --pred FILES"),
+        (("--split", "eigen", "--gt", "{tmp}/gt.npz"), "needs --data RAW_ROOT, --split-file"),  # bundled model
         (("--split", "training", "--model", "{model}"), "--split training with --model needs --data ROOT"),
         (("--split", "training", "--data", "{tree}", "--model", "{model}", "--seq", "09"), "--seq is not used"),
         (("--split", "training", "--data", "{tree}", "--pred", "{tmp}", "--write-pred", "{tmp}/w"),
