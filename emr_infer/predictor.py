@@ -203,14 +203,29 @@ class Predictor:
             None = CUDA when available, then CPU.
         threads: onnxruntime ``intra_op_num_threads`` (None or 0: onnxruntime's default,
             one per physical core).
+
+    A Predictor pickles as its model path and options (for worker processes): unpickling opens
+    a new session of the same file, and refuses (EmrError) if the file changed since.
     """
 
     def __init__(self, model: str | os.PathLike | None = None, providers: Sequence[str] | None = None,
                  threads: int | None = None):
         path = resolve_model_path(model)
         sha256 = file_sha256(path)
+        self._options = (list(providers) if providers is not None else None, threads)
         self.session = open_session(path, sha256, resolve_providers(providers), threads)
         self.info: ModelInfo = read_model_info(self.session, path, sha256)
+
+    def __getstate__(self) -> dict[str, object]:
+        providers, threads = self._options
+        return {"path": str(self.info.path), "sha256": self.info.sha256, "providers": providers,
+                "threads": threads}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__init__(state["path"], state["providers"], state["threads"])
+        if self.info.sha256 != state["sha256"]:
+            raise EmrError(f"model {state['path']} changed since this Predictor was pickled "
+                           f"(sha256 {state['sha256'][:12]}... -> {self.info.sha256[:12]}...)")
 
     @property
     def model_size(self) -> tuple[int, int]:

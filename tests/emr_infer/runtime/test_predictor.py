@@ -222,3 +222,26 @@ def test_threads_are_bounded_by_the_usable_cores(monkeypatch):
         session.check_threads(3)
     with pytest.raises(EmrError, match="must be >= 0"):
         session.check_threads(-1)
+
+
+def test_a_predictor_pickles_by_path_and_options_and_predicts_the_same(fixture_model):
+    import pickle
+
+    predictor = Predictor(fixture_model, threads=1)
+    copy = pickle.loads(pickle.dumps(predictor))
+    assert copy.info.sha256 == predictor.info.sha256 and copy.session is not predictor.session
+    image = np.random.default_rng(0).integers(0, 256, (96, 320, 3), dtype=np.uint8)
+    K = default_intrinsics(320, 96)
+    np.testing.assert_array_equal(copy.predict(image, image, K).flow, predictor.predict(image, image, K).flow)
+
+
+def test_unpickling_a_predictor_whose_model_changed_is_refused(tmp_path):
+    import pickle
+    import shutil
+
+    pytest.importorskip("onnx")
+    path = build_fixture_model(tmp_path / "m.onnx")
+    data = pickle.dumps(Predictor(path, threads=1))
+    shutil.copy(build_fixture_model(tmp_path / "n.onnx", metadata={"emr.training": "other"}), path)
+    with pytest.raises(EmrError, match="changed since this Predictor was pickled"):
+        pickle.loads(data)
