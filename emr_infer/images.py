@@ -110,7 +110,8 @@ def to_rgb8(image: np.ndarray, name: str, *, bgr: bool) -> np.ndarray:
         bgr: the colour channels are in OpenCV order (B, G, R[, A]).
 
     Returns:
-        (H, W, 3) uint8 RGB; grayscale and 16-bit inputs warn with ImageConversionWarning.
+        (H, W, 3) uint8 RGB; grayscale, 16-bit and RGBA inputs warn with ImageConversionWarning
+        (the alpha channel is dropped, not composited).
     """
     image = np.asarray(image)
     if image.ndim == 3 and image.shape[2] == 1:
@@ -121,6 +122,9 @@ def to_rgb8(image: np.ndarray, name: str, *, bgr: bool) -> np.ndarray:
     if image.ndim == 2:
         warnings.warn(f"{name}: grayscale image converted to RGB", ImageConversionWarning, stacklevel=2)
         return np.ascontiguousarray(np.repeat(image[..., None], 3, axis=2))
+    if image.shape[2] == 4:
+        warnings.warn(f"{name}: alpha channel dropped (the colour channels are used as they are)",
+                      ImageConversionWarning, stacklevel=2)
     rgb = image[..., 2::-1] if bgr else image[..., :3]
     return np.ascontiguousarray(rgb)
 

@@ -41,10 +41,10 @@ def test_16bit_file_is_converted_to_8bit_with_a_warning(tmp_path):
     assert tuple(image[0, 0]) == (255, 100, 0)
 
 
-def test_rgba_drops_alpha_without_warning(tmp_path, recwarn):
+def test_rgba_drops_alpha_with_a_warning(tmp_path):
     path = _write(tmp_path / "rgba.png", np.full((4, 5, 4), (*RED_BGR, 9), np.uint8))
-    assert tuple(load_image(path)[0, 0]) == (255, 0, 0)
-    assert not recwarn.list
+    with pytest.warns(ImageConversionWarning, match="rgba.png: alpha channel dropped"):
+        assert tuple(load_image(path)[0, 0]) == (255, 0, 0)
 
 
 def test_float_array_in_unit_range():
