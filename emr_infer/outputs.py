@@ -134,14 +134,16 @@ def result_record(folder: Path) -> dict | None:
 
 
 def _frame_stamp(label: str) -> dict[str, object]:
-    """Path, size and modification time of a frame (a video's file for ``VIDEO#frame=K``)."""
-    path = Path(label.split("#frame=", 1)[0])
+    """Resolved path, size and modification time of a frame (for ``VIDEO#frame=K``, of the
+    video file, with the frame index): the same file named from another folder matches."""
+    name, _, index = label.partition("#frame=")
+    path = Path(name)
     try:
         stat = path.stat()
     except OSError:
         return {"frame": label}
-    return {"frame": label, "path": str(path.resolve()), "bytes": stat.st_size,
-            "mtime_ns": stat.st_mtime_ns}
+    stamp = {"path": str(path.resolve()), "bytes": stat.st_size, "mtime_ns": stat.st_mtime_ns}
+    return {**stamp, "video_frame": index} if index else stamp
 
 
 def input_fingerprint(frame1: str, frame2: str, intrinsics: Sequence[float] | None,

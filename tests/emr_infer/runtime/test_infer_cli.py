@@ -273,3 +273,12 @@ def test_ctrl_c_exits_130_in_one_line(tmp_path, pair, monkeypatch):
     result = _infer(*pair, "-o", tmp_path / "out")
     assert result.exit_code == 130
     assert result.stderr.strip() == "emr: interrupted"
+
+
+def test_resume_from_another_working_folder_still_skips(tmp_path, pair, fixture_model, monkeypatch):
+    out = tmp_path / "out"
+    monkeypatch.chdir(tmp_path)
+    assert _infer("a.png", "b.png", "-o", out, "--model", fixture_model, "--format", "npz").exit_code == 0
+    monkeypatch.chdir(tmp_path.parent)
+    result = _infer(tmp_path / "a.png", tmp_path / "b.png", "-o", out, "--model", fixture_model, "--format", "npz")
+    assert "0 pair(s) written, 1 already complete" in result.output
