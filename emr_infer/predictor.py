@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from emr_infer.contract import OUTPUT_NAMES
+from emr_infer.contract import OUTPUT_NAMES, OUTPUTS
 from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.errors import EmrError
 from emr_infer.geometry.camera import Intrinsics
@@ -194,6 +194,23 @@ def _to_tensor(image: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
     return np.ascontiguousarray(resized.transpose(2, 0, 1)[None])
 
 
+def check_output_shapes(values: dict[str, np.ndarray], model_wh: tuple[int, int],
+                        path: object) -> dict[str, np.ndarray]:
+    """The outputs without their batch axis, after checking each against the contract's shape
+    (``H,W,4,4`` and so on at the model size): EmrError naming the model and the output."""
+    width, height = model_wh
+    sizes = {"H": height, "W": width}
+    checked = {}
+    for spec in OUTPUTS:
+        expected = (1, *(sizes.get(d, None) or int(d) for d in spec.shape.split(",")))
+        shape = values[spec.name].shape
+        if shape != expected:
+            raise EmrError(f"model {path}: output {spec.name} has shape {shape}, the contract says "
+                           f"{expected} at its {width}x{height} input")
+        checked[spec.name] = values[spec.name][0]
+    return checked
+
+
 class Predictor:
     """One onnxruntime session of an emr model, reused for every pair.
 
@@ -251,7 +268,9 @@ class Predictor:
             "baseline": np.array([baseline], dtype=np.float32),
         }
         values = self.session.run(list(OUTPUT_NAMES), feed)
-        return {name: np.asarray(v[0], dtype=np.float32) for name, v in zip(OUTPUT_NAMES, values)}
+        return check_output_shapes({name: np.asarray(v, dtype=np.float32)
+                                    for name, v in zip(OUTPUT_NAMES, values)},
+                                   self.model_size, self.info.path)
 
     def predict(self, image1: str | os.PathLike | np.ndarray, image2: str | os.PathLike | np.ndarray,
                 intrinsics: IntrinsicsLike | None = None, baseline: float | None = None) -> Prediction:

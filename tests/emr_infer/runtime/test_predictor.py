@@ -245,3 +245,21 @@ def test_unpickling_a_predictor_whose_model_changed_is_refused(tmp_path):
     shutil.copy(build_fixture_model(tmp_path / "n.onnx", metadata={"emr.training": "other"}), path)
     with pytest.raises(EmrError, match="changed since this Predictor was pickled"):
         pickle.loads(data)
+
+
+def test_outputs_of_the_wrong_shape_are_one_error_naming_the_output():
+    from emr_infer.contract import OUTPUTS
+    from emr_infer.predictor import check_output_shapes
+
+    def arrays(h, w):
+        dims = {"H": h, "W": w}
+        return {o.name: np.zeros((1, *(dims.get(d) or int(d) for d in o.shape.split(","))), np.float32)
+                for o in OUTPUTS}
+
+    good = check_output_shapes(arrays(8, 16), (16, 8), "m.onnx")
+    assert good["se3_field"].shape == (8, 16, 4, 4) and good["ego_motion"].shape == (4, 4)
+    bad = arrays(8, 16)
+    bad["flow"] = np.zeros((1, 8, 16), np.float32)
+    with pytest.raises(EmrError, match=r"model m.onnx: output flow has shape \(1, 8, 16\), the contract says "
+                                       r"\(1, 8, 16, 2\) at its 16x8 input"):
+        check_output_shapes(bad, (16, 8), "m.onnx")
