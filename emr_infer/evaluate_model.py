@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import functools
 import os
+import shutil
+import uuid
 import warnings
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -75,6 +77,30 @@ def write_submission(folder: str | os.PathLike, idx: int, prediction: Prediction
     png.write_flow_png(root / "flow" / name, prediction.flow)
 
 
+def _staging(target: str | os.PathLike) -> Path:
+    """A fresh hidden folder beside ``target`` that the predictions are written into first."""
+    target = Path(target)
+    staging = target.parent / f".{target.name}.partial-{uuid.uuid4().hex[:8]}"
+    try:
+        staging.mkdir(parents=True)
+    except OSError as err:
+        raise EmrError(f"cannot write predictions next to {target}: {err.strerror or err}") from err
+    return staging
+
+
+def _publish(staging: Path, target: str | os.PathLike) -> None:
+    """Move every file of ``staging`` to the same place under ``target`` (only after the whole
+    run succeeded, so a failure leaves no prediction file behind)."""
+    target = Path(target)
+    try:
+        for path in sorted(p for p in staging.rglob("*") if p.is_file()):
+            dest = target / path.relative_to(staging)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(path, dest)
+    except OSError as err:
+        raise EmrError(f"cannot write predictions to {target}: {err.strerror or err}") from err
+
+
 def _accumulator_maps(prediction: Prediction, shape: tuple[int, int], idx: int) -> dict[str, np.ndarray]:
     """The prediction as keyword arguments of :meth:`SceneFlowAccumulator.add`."""
     if prediction.depth1.shape != shape:
@@ -95,7 +121,8 @@ def evaluate_sceneflow_model(predictor: Predictor, data_root: str | os.PathLike,
         data_root: KITTI Scene Flow 2015 root (holds ``training/``), real or synthetic.
         ids: image indices; default: every image with GT.
         baseline: metres, fed to the model with each image's intrinsics.
-        write_pred: also write the submission PNGs (:func:`write_submission`) here.
+        write_pred: also write the submission PNGs (:func:`write_submission`) here, once every
+            image has been scored (a failure writes none).
         progress: ``progress(done, total)`` over images.
 
     Returns:
@@ -107,17 +134,24 @@ def evaluate_sceneflow_model(predictor: Predictor, data_root: str | os.PathLike,
     data = SceneFlow2015(data_root, "training")
     chosen, occ_ids, noc_ids = select_ids(data, None if ids is None else list(ids))
     accumulators = {"occ": SceneFlowAccumulator(), "noc": SceneFlowAccumulator()}
+    staging = _staging(write_pred) if write_pred is not None else None
     progress(0, len(chosen))
-    for done, idx in enumerate(chosen, start=1):
-        gts = {kind: data.gt(idx, kind) for kind, have in (("occ", occ_ids), ("noc", noc_ids)) if idx in have}
-        prediction = predictor.predict(data.image_path(idx, 10), data.image_path(idx, 11), data.intrinsics(idx),
-                                       baseline)
-        maps = _accumulator_maps(prediction, gt_shape(next(iter(gts.values()))), idx)
-        for kind, gt in gts.items():
-            accumulators[kind].add(gt, **maps)
-        if write_pred is not None:
-            write_submission(write_pred, idx, prediction)
-        progress(done, len(chosen))
+    try:
+        for done, idx in enumerate(chosen, start=1):
+            gts = {kind: data.gt(idx, kind) for kind, have in (("occ", occ_ids), ("noc", noc_ids)) if idx in have}
+            prediction = predictor.predict(data.image_path(idx, 10), data.image_path(idx, 11),
+                                           data.intrinsics(idx), baseline)
+            maps = _accumulator_maps(prediction, gt_shape(next(iter(gts.values()))), idx)
+            for kind, gt in gts.items():
+                accumulators[kind].add(gt, **maps)
+            if staging is not None:
+                write_submission(staging, idx, prediction)
+            progress(done, len(chosen))
+        if staging is not None:
+            _publish(staging, write_pred)
+    finally:
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
     metrics = accumulators["occ"].result() if occ_ids & set(chosen) else {}
     if noc_ids & set(chosen):
         metrics.update({noc_key(k): v for k, v in accumulators["noc"].result().items()})
@@ -254,7 +288,8 @@ def evaluate_odometry_model(predictor: Predictor, data_root: str | os.PathLike, 
         camera: 2 (left colour) or 0 (left grey); its ``calib.txt`` intrinsics are used.
         align: :func:`evaluate_odometry`'s alignment mode.
         baseline: metres, fed to the model.
-        write_pred: also write each estimate as ``<write_pred>/XX.txt`` (KITTI pose file).
+        write_pred: also write each estimate as ``<write_pred>/XX.txt`` (KITTI pose file), once
+            every sequence has been run (a failure writes none).
         progress: ``progress(done, total)`` over the pairs of all sequences.
 
     Returns:
@@ -279,7 +314,7 @@ def evaluate_odometry_model(predictor: Predictor, data_root: str | os.PathLike, 
         plans.append((data.sequence_dir(sequence).name, gt[frames[0]:frames[-1] + 1], pairs,
                       data.calib(sequence).intrinsics(camera)))
     total = sum(len(pairs) for _, _, pairs, _ in plans)
-    results = []
+    results, estimates = [], []
     for name, gt, pairs, K in plans:
         offset = sum(r.n_frames - 1 for r in results)
 
@@ -287,8 +322,10 @@ def evaluate_odometry_model(predictor: Predictor, data_root: str | os.PathLike, 
             progress(offset + done, total)
 
         poses = sequence_trajectory(predictor, pairs, K, baseline, grey=camera == 0, progress=step)
-        if write_pred is not None:
-            write_poses(Path(write_pred) / f"{name}.txt", poses)
+        estimates.append((name, poses))
         results.append(evaluate_odometry(gt, poses, align=align))
+    if write_pred is not None:
+        for name, poses in estimates:
+            write_poses(Path(write_pred) / f"{name}.txt", poses)
     names = tuple(name for name, _, _, _ in plans)
     return OdometryEvaluation(names, tuple(results), pool_odometry(results))

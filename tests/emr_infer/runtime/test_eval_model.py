@@ -271,3 +271,17 @@ def test_untrained_compact_export_end_to_end(tmp_path):
     assert poses.shape == (3, 4, 4) and np.isfinite(poses).all()
     for R in poses[:, :3, :3]:
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-4)
+
+
+def test_a_failure_mid_run_leaves_no_prediction_file(tmp_path, sceneflow_tree, fixture_model):
+    import shutil
+
+    tree = tmp_path / "tree"
+    shutil.copytree(sceneflow_tree, tree)
+    broken = tree / "training" / "image_2" / "000001_11.png"
+    broken.write_bytes(broken.read_bytes()[:300])  # truncated: image 1 fails after image 0 is scored
+    out = tmp_path / "out"
+    result = run("eval", "kitti", "--split", "training", "--data", tree, "--model", fixture_model,
+                 "--threads", "1", "--write-pred", out / "pred")
+    assert_user_error(result, "truncated")
+    assert not out.exists() or list(out.iterdir()) == []
