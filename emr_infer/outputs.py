@@ -157,9 +157,9 @@ def input_fingerprint(frame1: str, frame2: str, intrinsics: Sequence[float] | No
             "model_sha256": model_sha256}
 
 
-def is_current(folder: Path, fingerprint: Mapping[str, object]) -> bool:
-    """Whether the result in ``folder`` was written for exactly ``fingerprint``."""
-    record = result_record(folder)
+def is_current(record: Mapping[str, object] | None, fingerprint: Mapping[str, object]) -> bool:
+    """Whether a result's ``emr_result.json`` (:func:`result_record`) was written for exactly
+    ``fingerprint``."""
     return record is not None and record.get("inputs") == json.loads(json.dumps(fingerprint))
 
 

@@ -135,7 +135,8 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
         for pair in source.pairs(shard):
             dest = output if single else output / pair.spec.pair_id
             state = result_state(dest, formats)
-            ours = result_record(dest) is not None
+            record = result_record(dest)
+            ours = record is not None
             if state == "other" and not ours:
                 raise EmrError(f"output folder {dest} exists and is not a complete result for --format "
                                f"{','.join(formats)}; remove it or choose another -o")
@@ -143,7 +144,7 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
                 pair.spec.first, pair.spec.second,
                 None if camera.intrinsics is None else camera.intrinsics.as_array().tolist(),
                 camera.baseline, predictor.info.sha256)
-            if state == "complete" and is_current(dest, fingerprint):
+            if state == "complete" and is_current(record, fingerprint):
                 skipped += 1
             else:
                 if ours:

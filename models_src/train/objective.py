@@ -91,9 +91,9 @@ def stereo_depth_loss(volumes: tuple[DepthVolume, ...], bins: torch.Tensor,
     return result
 
 
-def _pixel_weight(batch: Mapping[str, torch.Tensor], like: torch.Tensor) -> torch.Tensor:
-    """(B, h, w) 1 on every pixel of the samples with ground truth, 0 elsewhere."""
-    return batch["has_gt"].to(like.dtype)[:, None, None].expand_as(like)
+def _pixel_weight(has_gt: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """(B, h, w) 1 on every pixel of the samples with ground truth (``has_gt`` (B,)), 0 elsewhere."""
+    return has_gt.to(like.dtype)[:, None, None].expand_as(like)
 
 
 def supervised_depth_loss(volumes: tuple[DepthVolume, ...], bins: torch.Tensor,
@@ -111,7 +111,7 @@ def supervised_depth_loss(volumes: tuple[DepthVolume, ...], bins: torch.Tensor,
     depth = both_frames(batch, "gt_depth")
     fx = torch.cat([batch["intrinsics"][:, 0]] * 2)
     target = sup.target_disparity(depth, fx, torch.cat([batch["baseline"]] * 2), bins)
-    weight = _pixel_weight({"has_gt": torch.cat([batch["has_gt"]] * 2)}, depth)
+    weight = _pixel_weight(torch.cat([batch["has_gt"]] * 2), depth)
     weighted, terms = {}, {}
     for index, volume in enumerate(volumes):
         tag = "" if index == 0 else "_raw"
@@ -131,7 +131,7 @@ def supervised_motion_loss(iterations: tuple[IterationEstimate, ...],
 
     Logged values are the zeta-free sequence sums (what the weights multiply).
     """
-    weight = _pixel_weight(batch, batch["gt_depth1"])
+    weight = _pixel_weight(batch["has_gt"], batch["gt_depth1"])
     valid = batch["gt_flow_valid"] & batch["has_gt"][:, None, None]
     flow = sup.flow_sequence_loss([it.flow.permute(0, 3, 1, 2) for it in iterations],
                                   batch["gt_flow"], valid, cfg.sup_gamma)
