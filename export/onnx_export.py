@@ -38,7 +38,7 @@ from torch import nn
 from emr_infer.contract import INPUTS, OUTPUT_NAMES
 from emr_infer.errors import EmrError
 from export.frames import random_feed, synthetic_feed
-from export.graph import inline_identity_initializers, node_count
+from export.graph import compact_names, inline_identity_initializers, node_count
 from export.metadata import PRECISIONS, build_metadata, read_metadata, set_metadata
 from export.precision import PrecisionReport, check, convert_fp16, measure, quantize_int8
 from export.wrapper import ContractWrapper, contract_shape
@@ -120,7 +120,8 @@ def _check_size_for(config: Mapping[str, Any], size_wh: tuple[int, int]) -> None
 
 def trace_to_onnx(model: nn.Module, path: Path, *, iters: int, size_wh: tuple[int, int],
                   opset: int) -> onnx.ModelProto:
-    """Trace ``model`` through :class:`ContractWrapper` into ``path``; checked, shape-inferred.
+    """Trace ``model`` through :class:`ContractWrapper` into ``path``; checked (strict shape
+    inference), its intermediate tensors renamed short (:func:`export.graph.compact_names`).
 
     Raises:
         EmrError: the model refuses the size (its shape checks raise ValueError).
@@ -147,7 +148,9 @@ def trace_to_onnx(model: nn.Module, path: Path, *, iters: int, size_wh: tuple[in
     inline_identity_initializers(proto)
     set_output_shapes(proto, size_wh)
     onnx.checker.check_model(proto, full_check=True)
-    return onnx.shape_inference.infer_shapes(proto, strict_mode=True)
+    onnx.shape_inference.infer_shapes(proto, strict_mode=True)  # refuses inconsistent shapes
+    compact_names(proto)
+    return proto
 
 
 def set_output_shapes(proto: onnx.ModelProto, size_wh: tuple[int, int]) -> None:

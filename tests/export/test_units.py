@@ -13,7 +13,7 @@ torch = pytest.importorskip("torch")
 from emr_infer.errors import EmrError  # noqa: E402
 from export.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from export.frames import synthetic_feed  # noqa: E402
-from export.graph import inline_identity_initializers  # noqa: E402
+from export.graph import compact_names, inline_identity_initializers  # noqa: E402
 from export.onnx_export import resolve_source  # noqa: E402
 from export.wrapper import ContractWrapper, contract_shape, registered_disparity  # noqa: E402
 from models_src.config import compact  # noqa: E402
@@ -57,6 +57,33 @@ def test_identity_initializers_are_inlined():
     expected = [("Conv", ["x", "w"]), ("Identity", ["y"])]
     assert [(n.op_type, list(n.input)) for n in model.graph.node] == expected
     onnx.checker.check_model(model)
+
+
+def test_compact_names_renames_only_intermediate_tensors_and_computes_the_same():
+    """x -> Relu -> Neg -> z with a weight: the two intermediates become v0 and v1; the input,
+    output, initializer and node names stay, value_info goes, and the results are equal."""
+    import onnxruntime as ort
+
+    w = numpy_helper.from_array(np.full((1, 1, 2, 2), 2.0, np.float32), "model.w")
+    nodes = [helper.make_node("Mul", ["x", "model.w"], ["/model/Mul_output_0"], name="/model/Mul"),
+             helper.make_node("Relu", ["/model/Mul_output_0"], ["/model/Relu_output_0"], name="/model/Relu"),
+             helper.make_node("Neg", ["/model/Relu_output_0"], ["z"], name="/model/Neg")]
+    x, z = (helper.make_tensor_value_info(n, TensorProto.FLOAT, [1, 1, 2, 2]) for n in "xz")
+    graph = helper.make_graph(nodes, "g", [x], [z], [w])
+    model = onnx.shape_inference.infer_shapes(helper.make_model(graph))
+    assert len(model.graph.value_info) == 2
+    before = model.SerializeToString()
+    assert compact_names(model) == 2
+    assert [(list(n.input), list(n.output), n.name) for n in model.graph.node] == [
+        (["x", "model.w"], ["v0"], "/model/Mul"), (["v0"], ["v1"], "/model/Relu"),
+        (["v1"], ["z"], "/model/Neg")]
+    assert len(model.graph.value_info) == 0
+    onnx.checker.check_model(model, full_check=True)
+    feed = {"x": np.array([[[[1.0, -1.0], [0.5, 3.0]]]], np.float32)}
+    results = [ort.InferenceSession(m, providers=["CPUExecutionProvider"]).run(None, feed)[0]
+               for m in (before, model.SerializeToString())]
+    np.testing.assert_array_equal(results[0], results[1])
+    np.testing.assert_array_equal(results[1], [[[[-2.0, 0.0], [-1.0, -6.0]]]])
 
 
 def test_kitti_feed_scales_intrinsics_exactly():

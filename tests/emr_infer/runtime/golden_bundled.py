@@ -12,6 +12,7 @@ needs a deliberate new golden file, written by
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -22,11 +23,26 @@ from emr_infer.predictor import DEFAULT_MODEL, Predictor
 SAMPLES = Path(__file__).resolve().parents[3] / "samples" / "kitti" / "scene_flow_2015" / "training" / "image_2"
 PAIR = (SAMPLES / "000000_10.png", SAMPLES / "000000_11.png")
 GOLDEN = Path(__file__).with_name("golden_bundled_000000.npz")
-#: The torch weights the bundled model was exported from (see MODEL.md).
-WEIGHTS = Path(__file__).resolve().parents[3] / "docs" / "training" / "compact_v1" / "final.pt"
+ROOT = Path(__file__).resolve().parents[3]
+#: The torch weights the bundled model was exported from (see MODEL.md): retired from the tree
+#: to make room for the compact_v2 run's checkpoint, so read from this commit.
+WEIGHTS_COMMIT, WEIGHTS_PATH = "72e60a9", "docs/training/compact_v1/final.pt"
 
 #: Model-size outputs kept in the golden file.
 KEPT = ("depth1", "disparity2", "flow", "rigidity", "depth_change", "ego_motion")
+
+
+def restore_weights(folder: Path) -> Path | None:
+    """The bundled model's torch weights written into ``folder`` from git history, or None
+    when this checkout has no git history holding them."""
+    try:
+        data = subprocess.run(["git", "show", f"{WEIGHTS_COMMIT}:{WEIGHTS_PATH}"], cwd=ROOT,
+                              capture_output=True, check=True, timeout=60).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    path = folder / "final.pt"
+    path.write_bytes(data)
+    return path
 
 
 class _RecordingPredictor(Predictor):

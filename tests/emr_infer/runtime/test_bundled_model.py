@@ -71,17 +71,23 @@ def test_bundled_model_is_a_trained_model(outputs, golden):
 
 
 @pytest.mark.torch
-def test_bundled_model_matches_its_torch_weights_on_the_sample_pair():
+def test_bundled_model_matches_its_torch_weights_on_the_sample_pair(tmp_path):
     # The shipped ONNX file against torch eager on the shipped weights (MODEL.md's records).
     pytest.importorskip("torch")
+    from .golden_bundled import WEIGHTS_COMMIT, restore_weights
+
+    weights = restore_weights(tmp_path)
+    if weights is None:
+        pytest.skip(f"the bundled model's weights are in git history ({WEIGHTS_COMMIT}), "
+                    f"which this checkout lacks")
     from emr_infer.kitti.calib import raw_calib_for_width
     from export.checkpoint import load_checkpoint
     from export.frames import pair_feed
     from export.parity import parity_report
 
-    from .golden_bundled import PAIR, WEIGHTS
+    from .golden_bundled import PAIR
 
-    model, _, _ = load_checkpoint(WEIGHTS)
+    model, _, _ = load_checkpoint(weights)
     feed = pair_feed(*PAIR, raw_calib_for_width(1242).intrinsics(2), (400, 120))
     errors = parity_report(model, DEFAULT_MODEL, feed)
     assert max(errors.values()) < 1e-4, errors
