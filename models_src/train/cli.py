@@ -35,7 +35,7 @@ RECIPES: dict[str, dict[str, Any]] = {
     "fast": {"iters": 4, "loss": {"stage2_teacher": False}},
 }
 #: Options a resumed run may set (everything else comes from the checkpoint).
-RESUME_OPTIONS = {"out", "resume", "max_steps", "time_limit", "quiet"}
+RESUME_OPTIONS = {"out", "resume", "max_steps", "time_limit", "pack_to", "quiet"}
 #: Names of stage selections besides comma lists ("1,2").
 STAGE_NAMES = {"both": (1, 2), "all": (0, 1, 2)}
 ABLATIONS = ("emr", "mrl", "gd", "ivs")
@@ -176,7 +176,7 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
                        and name not in RESUME_OPTIONS)
         if given:
             raise EmrError(f"--resume continues the stored config; it cannot change {given} "
-                           f"(only --max-steps)")
+                           f"(only --max-steps, --time-limit and --pack-to)")
         return
     occupied = out.exists() and (not out.is_dir() or any(out.iterdir()))
     if occupied and int(os.environ.get("RANK", "0")) == 0:
@@ -231,7 +231,11 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
 @click.option("--checkpoint-every", type=click.IntRange(min=1), help="Write last.pt every N steps (500).")
 @click.option("--init", type=click.Path(), help="Start from this checkpoint's weights (e.g. stage 1's final.pt).")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="Run folder.")
-@click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt.")
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (or "
+                                            "a packed copy put there).")
+@click.option("--pack-to", type=click.Path(path_type=Path),
+              help="Also write a packed copy of last.pt here at every checkpoint (Adam's moments "
+                   "in 8 bits: about 40 % of the size; resumes closely, not bit for bit).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def train_cmd(ctx: click.Context, **options: Any) -> None:
@@ -251,7 +255,7 @@ def train_cmd(ctx: click.Context, **options: Any) -> None:
             raise EmrError(f"invalid training options: {err}") from None
     result = train(config, out, resume=resume, init=options["init"],
                    max_steps=options["max_steps"] if resume else None, time_limit=limit,
-                   progress=not options["quiet"])
+                   pack_to=options["pack_to"], progress=not options["quiet"])
     loss = result.last_record.get("loss")
     summary = f", last loss {loss:.4f}" if loss is not None else ""
     click.echo(f"trained {result.steps} steps{summary}; final checkpoint {result.final}")

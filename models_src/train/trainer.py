@@ -138,14 +138,18 @@ class Trainer:
         init: checkpoint whose weights start a fresh run (e.g. stage 1's for stage 2).
         max_steps: override of ``schedule.max_steps`` (also on resume).
         time_limit: stop after this many seconds of wall clock from the start of :meth:`run`.
+        pack_to: also write a packed copy of ``last.pt`` here at every checkpoint (the copy a
+            run keeps in a repository; see :mod:`models_src.train.state`).
         progress: show the rich progress bar (rank 0).
     """
 
     def __init__(self, config: TrainConfig, out_dir: str | Path, *, resume: bool = False,
                  init: str | Path | None = None, max_steps: int | None = None,
-                 time_limit: float | None = None, progress: bool = False) -> None:
+                 time_limit: float | None = None, pack_to: str | Path | None = None,
+                 progress: bool = False) -> None:
         self.out = Path(out_dir)
         self.time_limit = time_limit
+        self.pack_to = Path(pack_to) if pack_to is not None else None
         self.deadline: float | None = None
         self.env = init_distributed()
         checkpoint = load_training_checkpoint(self.out / LAST) if resume else None
@@ -219,6 +223,9 @@ class Trainer:
             info = self.training_info()
             save_training_checkpoint(self.out / LAST, self.model, self.config, self.optimizer,
                                      self.progress, info)
+            if self.pack_to is not None:
+                save_training_checkpoint(self.pack_to, self.model, self.config, self.optimizer,
+                                         self.progress, info, packed=True)
             if final:
                 save_checkpoint(self.out / FINAL, self.model, info)
         barrier(self.env)
