@@ -8,6 +8,9 @@ Three predictors are scored with the same metric code on the same data:
   (``fx B / disparity`` pooled over the set's ``disp_occ_0`` pixels), i.e. one constant
   disparity ``fx_i B / Z_med`` per image; its t+1 disparity is the same (static scene) and its
   flow zero, which is what its SF counts. It peeks at the GT median, so it is a generous baseline.
+- ``dis_flow``: OpenCV's DIS optical flow (``DISOPTICAL_FLOW_PRESET_MEDIUM``) on the grey
+  frames at full resolution, the classical method a user would reach for instead (Fl and EPE
+  only: it makes no depth or ego-motion).
 
 Sets (the ``<set>`` part of the keys):
 
@@ -46,7 +49,8 @@ Result keys (:attr:`CardResult.metrics`, flat, ``<set>.<predictor>.<metric>``): 
 ``t_err_pct_<k>``, ``r_err_deg_<k>`` (pair k -> k+1) and their ``_mean``; for ``kitti_odom01``:
 ``t_err_pct_mean``, ``r_err_deg_mean``, ``drift_m``, ``drift_pct``, ``drift_r_deg`` and, where a
 scale is defined, ``drift_scaled_m``, ``drift_scaled_pct``, ``scale``. Only the metrics a
-predictor makes are present (zero_flow has no D1, constant_depth no ego-motion). Counts:
+predictor makes are present (zero_flow has no D1, constant_depth no ego-motion, dis_flow
+only Fl and EPE). Counts:
 ``synthetic.pairs``, ``synthetic.constant_depth_m``, ``kitti_000046.constant_depth_m``,
 ``kitti_odom01.pairs``, ``kitti_odom01.path_length_m``.
 """
@@ -59,12 +63,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.errors import EmrError
 from emr_infer.evaluate_model import evaluate_sceneflow_model, odometry_pairs, sequence_trajectory
 from emr_infer.geometry.camera import Intrinsics
+from emr_infer.images import load_image
 from emr_infer.geometry.se3 import chain_trajectory, relative_motions, se3_inverse, so3_log
 from emr_infer.kitti import png
 from emr_infer.kitti.calib import raw_calib_for_width
@@ -81,7 +87,9 @@ from emr_infer.synth.layouts import write_scene_flow_tree
 SYNTH_SEED = 900000
 SYNTH_COUNT = 50
 SYNTH_SIZE = (1242, 375)
-PREDICTORS = ("model", "zero_flow", "constant_depth")
+PREDICTORS = ("model", "zero_flow", "constant_depth", "dis_flow")
+#: Column titles of the predictors in the card's tables.
+PREDICTOR_TITLES = ("model", "zero flow", "constant depth", "DIS flow")
 SCENE_FLOW_KEYS = tuple(f"{m}-{r}" for m in METRICS for r in REGIONS) + ("EPE",)
 EGO_KEYS = ("t_err_pct_mean", "t_err_pct_median", "r_err_deg_mean", "r_err_deg_median")
 #: Odometry sample frames scored (sequence 00, frames 0..3).
@@ -164,20 +172,34 @@ class _RecordingPredictor:
         return prediction
 
 
+def dis_flow(first: str | os.PathLike, second: str | os.PathLike) -> np.ndarray:
+    """(H, W, 2) float32 flow of OpenCV's DIS (medium preset) from ``first`` to ``second``,
+    computed on their grey images at full resolution."""
+    grey = [cv2.cvtColor(load_image(path), cv2.COLOR_RGB2GRAY) for path in (first, second)]
+    if grey[0].shape != grey[1].shape:
+        raise EmrError(f"frames of different sizes: {first}, {second}")
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    return dis.calc(grey[0], grey[1], None).astype(np.float32)
+
+
 def _synthetic_baselines(data: SceneFlow2015, ids: tuple[int, ...], baseline: float) -> dict[str, float]:
-    """The zero-flow and constant-depth scores of a tree (occ GT)."""
+    """The zero-flow, constant-depth and DIS-flow scores of a tree (occ GT)."""
     gts = {idx: data.gt(idx, "occ") for idx in ids}
     fxs = {idx: data.intrinsics(idx).fx for idx in ids}
     depth = median_gt_depth([(g.disp0, g.disp0_valid, fxs[i]) for i, g in gts.items() if g.disp0 is not None],
                             baseline)
-    zero, constant = SceneFlowAccumulator(), SceneFlowAccumulator()
+    zero, constant, dis = SceneFlowAccumulator(), SceneFlowAccumulator(), SceneFlowAccumulator()
     for idx, gt in gts.items():
         shape = next(m.shape[:2] for m in (gt.disp0, gt.disp1, gt.flow) if m is not None)
         flow = np.zeros((*shape, 2), np.float32)
         disp = np.full(shape, fxs[idx] * baseline / depth, np.float32)
         zero.add(gt, None, None, flow)
         constant.add(gt, disp, disp, flow)
-    out = _prefixed("synthetic.zero_flow", zero.result(), ("Fl-bg", "Fl-fg", "Fl-all", "EPE"))
+        if gt.flow is not None:
+            dis.add(gt, None, None, dis_flow(data.image_path(idx, 10), data.image_path(idx, 11)))
+    flow_keys = ("Fl-bg", "Fl-fg", "Fl-all", "EPE")
+    out = _prefixed("synthetic.zero_flow", zero.result(), flow_keys)
+    out.update(_prefixed("synthetic.dis_flow", dis.result(), flow_keys))
     out.update(_prefixed("synthetic.constant_depth", constant.result(), tuple(
         f"{m}-{r}" for m in ("D1", "D2", "SF") for r in REGIONS)))
     out["synthetic.constant_depth_m"] = depth
@@ -227,7 +249,8 @@ def evaluate_real_flow(predictor: Predictor, samples: Path, baseline: float = KI
     gt = SceneFlowGT(flow=flow, flow_valid=valid)
     prediction = predictor.predict(first, second, _camera(first), baseline)
     out = {}
-    for name, pred in (("model", prediction.flow), ("zero_flow", np.zeros_like(flow))):
+    for name, pred in (("model", prediction.flow), ("zero_flow", np.zeros_like(flow)),
+                       ("dis_flow", dis_flow(first, second))):
         accumulator = SceneFlowAccumulator()
         accumulator.add(gt, None, None, pred)
         out.update(_prefixed(f"kitti_000000.{name}", accumulator.result(), ("Fl-all", "EPE")))
@@ -447,8 +470,9 @@ def to_markdown(result: CardResult) -> str:
     pairs = result.metrics.get("synthetic.pairs")
     lines = ["## Measured accuracy", "",
              f"Model `{Path(result.model).name}` (sha256 `{result.model_sha256[:16]}...`), scored by `emr card`. "
-             "Baselines, same metric code and data: *zero flow* (flow 0, T_ego identity) and *constant depth* "
-             "(one depth for all pixels: the median GT depth of the set; static, zero flow for D2/SF)."]
+             "Baselines, same metric code and data: *zero flow* (flow 0, T_ego identity), *constant depth* "
+             "(one depth for all pixels: the median GT depth of the set; static, zero flow for D2/SF) and "
+             "*DIS flow* (OpenCV's DIS optical flow, medium preset, on the grey frames)."]
     if pairs is not None:
         lines.append(f"Synthetic: {int(pairs)} held-out pairs of a KITTI Scene Flow 2015 tree (occ GT); "
                      f"constant depth {result.metrics['synthetic.constant_depth_m']:.2f} m.")
@@ -461,7 +485,8 @@ def to_markdown(result: CardResult) -> str:
     current = None
     for title, label, values in card_rows(result):
         if title != current:
-            lines += ["", f"### {title}", "", "| metric | model | zero flow | constant depth |", "|---|---:|---:|---:|"]
+            lines += ["", f"### {title}", "", "| metric | " + " | ".join(PREDICTOR_TITLES) + " |",
+                      "|---|" + "---:|" * len(PREDICTORS)]
             current = title
         lines.append(f"| {label} | " + " | ".join(values) + " |")
     return "\n".join(lines) + "\n"

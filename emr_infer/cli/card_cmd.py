@@ -1,6 +1,6 @@
 """``emr card``: the model card's accuracy numbers for an exported model, baselines beside them.
 
-Scores the model, zero flow and constant depth (:mod:`emr_infer.model_card`) on a held-out
+Scores the model, zero flow, constant depth and DIS flow (:mod:`emr_infer.model_card`) on a held-out
 synthetic KITTI Scene Flow tree (given, or rendered into a temporary folder) and on the real
 KITTI samples (``--odometry-frames`` shortens the sequence-01 drift run); prints a table, and
 optionally writes the flat key set as JSON (``--json``) and the MODEL.md accuracy section as
@@ -31,12 +31,13 @@ REPO_SAMPLES = Path(__file__).resolve().parents[2] / "samples" / "kitti"
 
 def _table(result: CardResult) -> Table:
     """The card as a rich table: one row per metric, model beside the baselines."""
-    from emr_infer.model_card import card_rows
+    from emr_infer.model_card import PREDICTOR_TITLES, card_rows
 
     table = Table(title=f"emr card: {Path(result.model).name}")
-    for name, justify in (("set", "left"), ("metric", "left"), ("model", "right"), ("zero flow", "right"),
-                          ("constant depth", "right")):
-        table.add_column(name, justify=justify, no_wrap=True)
+    for name in ("set", "metric"):
+        table.add_column(name, justify="left", no_wrap=True)
+    for name in PREDICTOR_TITLES:
+        table.add_column(name, justify="right", no_wrap=True)
     previous = None
     for title, label, values in card_rows(result):
         table.add_row(title if title != previous else "", label, *values)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -16,7 +17,7 @@ from emr_infer.errors import EmrError
 from emr_infer.kitti import png
 from emr_infer.kitti.calib import read_calib_cam_to_cam
 from emr_infer.kitti.poses import read_poses
-from emr_infer.model_card import (CardResult, PREDICTORS, build_card, ego_errors, evaluate_real_disparity,
+from emr_infer.model_card import (CardResult, PREDICTORS, build_card, dis_flow, ego_errors, evaluate_real_disparity,
                                   evaluate_real_drift, evaluate_real_flow, evaluate_real_odometry, evaluate_synthetic,
                                   to_markdown, trajectory_drift)
 from emr_infer.synth.exact import read_exact
@@ -116,13 +117,39 @@ def test_synthetic_keys(synthetic):
     regions = [f"{m}-{r}" for m in ("D1", "D2", "Fl", "SF") for r in ("bg", "fg", "all")]
     assert {f"synthetic.model.{k}" for k in regions} <= synthetic.keys()
     assert "synthetic.zero_flow.D1-all" not in synthetic and "synthetic.constant_depth.Fl-all" not in synthetic
+    assert {f"synthetic.dis_flow.{k}" for k in ("Fl-bg", "Fl-fg", "Fl-all", "EPE")} <= synthetic.keys()
+    assert "synthetic.dis_flow.D1-all" not in synthetic and "synthetic.dis_flow.t_err_pct_mean" not in synthetic
     assert synthetic["synthetic.pairs"] == 2
+
+
+def test_dis_flow_recovers_a_whole_pixel_shift(tmp_path):
+    """A smooth texture moved 3 px right and 2 px up: DIS finds (3, -2) away from the border."""
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (140, 220, 3)).astype(np.uint8), (0, 0), 2.0)
+    texture = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX)
+    first, second = texture[10:130, 10:210], texture[12:132, 7:207]
+    for name, image in (("a.png", first), ("b.png", second)):
+        cv2.imwrite(str(tmp_path / name), image)
+    flow = dis_flow(tmp_path / "a.png", tmp_path / "b.png")
+    assert flow.shape == (120, 200, 2) and flow.dtype == np.float32
+    inner = flow[20:-20, 20:-20].reshape(-1, 2)
+    np.testing.assert_allclose(np.median(inner, axis=0), [3.0, -2.0], atol=0.05)
+
+
+def test_dis_flow_refuses_frames_of_different_sizes(tmp_path):
+    cv2.imwrite(str(tmp_path / "a.png"), np.zeros((8, 8, 3), np.uint8))
+    cv2.imwrite(str(tmp_path / "b.png"), np.zeros((8, 16, 3), np.uint8))
+    with pytest.raises(EmrError, match="frames of different sizes"):
+        dis_flow(tmp_path / "a.png", tmp_path / "b.png")
 
 
 def test_real_flow_zero_baseline_is_the_known_value(predictor):
     metrics = evaluate_real_flow(predictor, SAMPLES)
     assert metrics["kitti_000000.zero_flow.Fl-all"] == pytest.approx(96.5025, abs=1e-4)
     assert metrics["kitti_000000.zero_flow.EPE"] == pytest.approx(51.0097, abs=1e-4)
+    # DIS medium (OpenCV 5.1.0 here: 54.898 % and 38.488 px; another build may differ a little)
+    assert metrics["kitti_000000.dis_flow.Fl-all"] == pytest.approx(54.9, abs=1.0)
+    assert metrics["kitti_000000.dis_flow.EPE"] == pytest.approx(38.5, abs=1.0)
     assert 0 <= metrics["kitti_000000.model.Fl-all"] <= 100
 
 
@@ -253,8 +280,9 @@ def test_markdown_has_a_row_per_metric():
     metrics = {"synthetic.pairs": 2.0, "synthetic.constant_depth_m": 12.5, "synthetic.model.D1-all": 12.345,
                "synthetic.constant_depth.D1-all": 60.0, "kitti_000000.zero_flow.Fl-all": 96.5025}
     text = to_markdown(CardResult("m.onnx", "ab" * 32, metrics, ("a caveat",)))
-    assert "| D1-all % | 12.35 | - | 60.00 |" in text
-    assert "| Fl-all % | - | 96.50 | - |" in text
+    assert "| metric | model | zero flow | constant depth | DIS flow |" in text
+    assert "| D1-all % | 12.35 | - | 60.00 | - |" in text
+    assert "| Fl-all % | - | 96.50 | - | - |" in text
     assert "- a caveat" in text and "2 held-out pairs" in text and "D2-all" not in text
 
 
@@ -263,8 +291,8 @@ def test_markdown_odometry_01_rows():
                "kitti_odom01.zero_flow.drift_m": 44.7209, "kitti_odom01.model.scale": 0.9}
     text = to_markdown(CardResult("m.onnx", "ab" * 32, metrics))
     assert "### KITTI odometry 01" in text and "50 consecutive pairs" in text and "51.76 m" in text
-    assert "| end drift m (no alignment) | 7.50 | 44.72 | - |" in text
-    assert "| least-squares scale | 0.90 | - | - |" in text
+    assert "| end drift m (no alignment) | 7.50 | 44.72 | - | - |" in text
+    assert "| least-squares scale | 0.90 | - | - | - |" in text
 
 
 def _card(*args):
