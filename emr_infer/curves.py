@@ -9,6 +9,7 @@ faint, their trailing moving average bold) with dashed lines where the training 
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import os
@@ -61,12 +62,14 @@ def _is_number(value: Any) -> bool:
 
 
 def _records(path: Path) -> list[dict[str, Any]]:
-    """The training-step lines of one log, parsed (blank and validation lines left out)."""
+    """The training-step lines of one log (``.jsonl``, or gzipped ``.jsonl.gz``), parsed
+    (blank and validation lines left out)."""
     if not path.is_file():
         raise EmrError(f"training log not found: {path}")
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as err:
+        data = gzip.decompress(path.read_bytes()) if path.suffix == ".gz" else path.read_bytes()
+        lines = data.decode("utf-8").splitlines()
+    except (OSError, EOFError, UnicodeDecodeError) as err:
         raise EmrError(f"cannot read {path}: {err}") from err
     records = []
     for number, line in enumerate(lines, start=1):

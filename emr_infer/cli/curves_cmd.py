@@ -41,7 +41,8 @@ def _table(rows: list[tuple[str, int, float, float]], window: int) -> Table:
               help="Moving-average window, in logged points.")
 @click.option("--size", default="960x540", show_default=True, help="WxH of the image in pixels.")
 def curves(logs: tuple[Path, ...], output: Path, terms: str | None, window: int, size: str) -> None:
-    """Plot the loss terms of training logs (train_log.jsonl; several are concatenated in order)."""
+    """Plot the loss terms of training logs (train_log.jsonl or .jsonl.gz; several are
+    concatenated in order)."""
     from emr_infer.bench import parse_size
     from emr_infer.curves import default_terms, draw_curves, read_curves, summarize, write_curves_png
 

@@ -1,5 +1,6 @@
 """Training curves: moving average, log reading and concatenation, drawing, and ``emr curves``."""
 
+import gzip
 import json
 
 import cv2
@@ -84,6 +85,24 @@ def test_read_curves_keeps_the_steps_of_a_log_that_continues(tmp_path):
     curves = read_curves([first, resumed])
     np.testing.assert_array_equal(curves.terms["loss"][0], [5, 10, 15, 20])
     assert curves.stage_changes == ()
+
+
+def test_read_curves_reads_a_gzipped_log_like_its_plain_text(two_logs, tmp_path):
+    first, second = two_logs
+    packed = tmp_path / "s2.jsonl.gz"
+    packed.write_bytes(gzip.compress(second.read_bytes()))
+    plain, gzipped = read_curves([first, second]), read_curves([first, packed])
+    assert set(plain.terms) == set(gzipped.terms)
+    for name, (steps, values) in plain.terms.items():
+        np.testing.assert_array_equal(gzipped.terms[name][0], steps)
+        np.testing.assert_array_equal(gzipped.terms[name][1], values)
+
+
+def test_a_truncated_gzipped_log_is_one_line(tmp_path):
+    path = tmp_path / "log.jsonl.gz"
+    path.write_bytes(gzip.compress(json.dumps(step(1, 1, loss=1.0)).encode())[:-8])
+    with pytest.raises(EmrError, match=f"cannot read {path}"):
+        read_curves([path])
 
 
 @pytest.mark.parametrize("bad", ["not json", "[1, 2]", "17", '{"loss": 0.1}', '{"step": "5", "loss": 0.1}'])
