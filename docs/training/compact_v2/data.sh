@@ -1,0 +1,36 @@
+#!/bin/bash
+# The training data of the compact_v2 run, regenerated from fixed seeds (disjoint from the
+# card's 900000). Two `emr synth raw --exact` trees (KITTI look, seed 1000; varied look,
+# seed 2000) joined into one KITTI raw root: the KITTI-look drives are linked under the date
+# 2001_01_01 so that their names cannot collide with the varied tree's dates.
+# Usage: data.sh DATA_DIR   (about 20 minutes on 2 cores; skips what exists)
+set -euo pipefail
+D=${1:?usage: data.sh DATA_DIR}
+mkdir -p "$D"
+[ -f "$D/kitti/kitti_full.txt" ] || emr synth raw --out "$D/kitti" --seed 1000 --size 400x120 --drives 30 --frames 20 --exact
+[ -f "$D/varied/kitti_full.txt" ] || emr synth raw --out "$D/varied" --seed 2000 --size 400x120 --drives 40 --frames 20 --exact --look varied
+python3 - "$D" <<'PY'
+import sys
+from pathlib import Path
+root = Path(sys.argv[1])
+merged = root / "merged"
+merged.mkdir(exist_ok=True)
+for split in ("kitti_train.txt", "kitti_valid.txt", "kitti_full.txt"):
+    lines = []
+    for tree, rename in (("kitti", "2001_01_01"), ("varied", None)):
+        for line in (root / tree / split).read_text().splitlines():
+            drive, frame = line.split()
+            old_date = drive[:10]
+            date = rename or old_date
+            new_drive = date + drive[10:]
+            (merged / date).mkdir(exist_ok=True)
+            calib = merged / date / "calib_cam_to_cam.txt"
+            if not calib.exists():
+                calib.symlink_to((root / tree / old_date / "calib_cam_to_cam.txt").resolve())
+            link = merged / date / new_drive
+            if not link.exists():
+                link.symlink_to((root / tree / old_date / drive).resolve())
+            lines.append(f"{new_drive} {frame}")
+    (merged / split).write_text("\n".join(lines) + "\n")
+print(f"{merged}: {sum(1 for _ in open(merged / 'kitti_full.txt'))} frames")
+PY
