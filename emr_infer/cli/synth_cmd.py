@@ -81,6 +81,8 @@ def _common(function):
                      help="Image size WxH; kitti look: intrinsics scaled exactly from KITTI's 1242x375 "
                           "(varied: drawn as fractions of the size)."),
         click.option("--force", is_flag=True, help="Write into a non-empty --out (same names are replaced)."),
+        click.option("--jobs", type=int, default=1, show_default=True,
+                     help="Processes rendering at once (one thread each); the same bytes as with 1."),
         click.option("--look", default="kitti", show_default=True,
                      help=f"{' or '.join(LOOKS)}. kitti: KITTI's rig, the same bytes as ever. varied: per pair/drive a "
                           "drawn camera (KITTI, nuScenes front or dashcam intrinsics, height, pitch, roll), exposure, "
@@ -102,13 +104,15 @@ def synth_group() -> None:
 @click.option("--count", type=int, default=200, show_default=True, help="Number of image pairs.")
 @click.option("--exact/--no-exact", default=True, show_default=True,
               help="Also write the float ground truth training/emr_exact/XXXXXX.npz.")
-def scene_flow_command(out: Path, seed: int, size_text: str, force: bool, look: str, count: int, exact: bool) -> None:
+def scene_flow_command(out: Path, seed: int, size_text: str, force: bool, jobs: int, look: str, count: int,
+                       exact: bool) -> None:
     """A KITTI Scene Flow 2015 tree: training/image_2|3, disp_*, flow_*, obj_map, calib."""
     size, look = parse_size(size_text), check_look(look)
     _at_least("--seed", seed, 0)
+    _at_least("--jobs", jobs)
     _at_least("--count", count)
     prepare_out(out, force)
-    _with_progress("scene-flow pairs", lambda p: write_scene_flow_tree(out, count, seed, size, p, exact, look))
+    _with_progress("scene-flow pairs", lambda p: write_scene_flow_tree(out, count, seed, size, p, exact, look, jobs))
     click.echo(f"wrote {count} pair(s) of {size[0]}x{size[1]} to {out}{_look_note(look, out)}")
 
 
@@ -118,16 +122,17 @@ def scene_flow_command(out: Path, seed: int, size_text: str, force: bool, look: 
 @click.option("--frames", type=int, default=100, show_default=True, help="Frames per drive (10 Hz).")
 @click.option("--exact/--no-exact", default=False, show_default=True,
               help="Also write the float ground truth of every pair (<drive>/emr_exact; about 2x slower).")
-def raw_command(out: Path, seed: int, size_text: str, force: bool, look: str, drives: int, frames: int,
+def raw_command(out: Path, seed: int, size_text: str, force: bool, jobs: int, look: str, drives: int, frames: int,
                 exact: bool) -> None:
     """A KITTI raw tree (<date>/<drive>/image_02|03/data) with kitti_train/valid/full split lists
     (varied look: one date, hence one calibration, per drive)."""
     size, look = parse_size(size_text), check_look(look)
     _at_least("--seed", seed, 0)
+    _at_least("--jobs", jobs)
     _at_least("--drives", drives)
     _at_least("--frames", frames, 2)
     prepare_out(out, force)
-    _with_progress("raw frames", lambda p: write_raw_tree(out, drives, frames, seed, size, p, exact, look))
+    _with_progress("raw frames", lambda p: write_raw_tree(out, drives, frames, seed, size, p, exact, look, jobs))
     click.echo(f"wrote {drives} drive(s) of {frames} frames of {size[0]}x{size[1]} to {out}{_look_note(look, out)}")
 
 
@@ -135,14 +140,15 @@ def raw_command(out: Path, seed: int, size_text: str, force: bool, look: str, dr
 @_common
 @click.option("--sequences", type=int, default=2, show_default=True, help="Number of sequences.")
 @click.option("--frames", type=int, default=100, show_default=True, help="Frames per sequence (10 Hz).")
-def odometry_command(out: Path, seed: int, size_text: str, force: bool, look: str, sequences: int,
+def odometry_command(out: Path, seed: int, size_text: str, force: bool, jobs: int, look: str, sequences: int,
                      frames: int) -> None:
     """A KITTI odometry tree (sequences/XX/image_2|3, calib.txt, times.txt; poses/XX.txt)."""
     size, look = parse_size(size_text), check_look(look)
     _at_least("--seed", seed, 0)
+    _at_least("--jobs", jobs)
     _at_least("--sequences", sequences)
     _at_least("--frames", frames, 2)
     prepare_out(out, force)
-    _with_progress("odometry frames", lambda p: write_odometry_tree(out, sequences, frames, seed, size, p, look))
+    _with_progress("odometry frames", lambda p: write_odometry_tree(out, sequences, frames, seed, size, p, look, jobs))
     click.echo(f"wrote {sequences} sequence(s) of {frames} frames of {size[0]}x{size[1]} "
                f"to {out}{_look_note(look, out)}")

@@ -12,7 +12,9 @@
   ``poses/XX.txt``.
 
 Pair/drive/sequence ``i`` of a seed is the same whatever the count. ``progress(done, total)``
-is called after each rendered frame.
+is called after each rendered frame. ``jobs`` > 1 renders the pairs, drives or sequences on
+that many processes (one thread each); the bytes written are the same as with one, and
+``progress`` is then called as each pair, drive or sequence completes.
 
 ``look`` "kitti" (the default) renders KITTI's rig. "varied" (:mod:`emr_infer.synth.variety`)
 draws a camera, street and photometric response per pair/drive/sequence: the images pass
@@ -25,9 +27,13 @@ records every drawn parameter. A raw drive of the varied look has its own record
 from __future__ import annotations
 
 import datetime
+import functools
 import json
+import multiprocessing
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -100,21 +106,85 @@ def write_scene_flow_sample(training: Path, index: int, sample: SynthSample, exa
         write_exact(training / "emr_exact" / f"{name}.npz", sample)
 
 
+#: Environment of a rendering worker process: one thread for each numeric library.
+_ONE_THREAD = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+
+
+@contextmanager
+def _environment(values: dict[str, str]) -> Iterator[None]:
+    """``os.environ`` with ``values`` set inside the block (restored after)."""
+    saved = {name: os.environ.get(name) for name in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+def _worker_start() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _render_items(work: Callable[..., object], count: int, jobs: int, frames_each: int,
+                  progress: Progress | None) -> list:
+    """``work(i, tick)`` for i < ``count``, results in order; ``tick()`` after each frame.
+    With ``jobs`` > 1 the items run on a pool of one-thread processes (``work`` must be a
+    picklable module-level function or partial) and progress counts whole items."""
+    total = count * frames_each
+    if jobs <= 1:
+        done = 0
+
+        def tick() -> None:
+            nonlocal done
+            done += 1
+            if progress:
+                progress(done, total)
+
+        return [work(i, tick) for i in range(count)]
+    with _environment(_ONE_THREAD), ProcessPoolExecutor(
+            max_workers=min(jobs, count), mp_context=multiprocessing.get_context("spawn"),
+            initializer=_worker_start) as pool:
+        results = []
+        for i, result in enumerate(pool.map(work, range(count), [None] * count)):
+            results.append(result)
+            if progress:
+                progress((i + 1) * frames_each, total)
+        return results
+
+
+def _no_tick() -> None:
+    pass
+
+
+def _write_scene_flow_pair(training: Path, seed: int, size_wh: tuple[int, int], exact: bool, look: str,
+                           i: int, tick: Callable[[], None] | None) -> dict | None:
+    """Render and write pair ``i``; its variety record (None for the kitti look)."""
+    world, variety = scene_flow_world(seed, i, look), world_variety(seed, "scene-flow", i, look)
+    sample = render_pair(world, 0, size_wh)
+    record = None
+    if variety is not None:
+        sample = develop_sample(variety, world, sample)
+        record = variety_record(variety, world, size_wh)
+    write_scene_flow_sample(training, i, sample, exact)
+    (tick or _no_tick)()
+    return record
+
+
 def write_scene_flow_tree(out: str | os.PathLike, count: int, seed: int, size_wh: tuple[int, int] = REFERENCE_SIZE,
-                          progress: Progress | None = None, exact: bool = True, look: str = "kitti") -> Path:
+                          progress: Progress | None = None, exact: bool = True, look: str = "kitti",
+                          jobs: int = 1) -> Path:
     """Render ``count`` pairs into a KITTI Scene Flow 2015 tree at ``out`` (returns ``out``)."""
     size_wh, look = check_size(size_wh), check_look(look)
     training = Path(out) / "training"
-    records = {}
-    for i in range(count):
-        world, variety = scene_flow_world(seed, i, look), world_variety(seed, "scene-flow", i, look)
-        sample = render_pair(world, 0, size_wh)
-        if variety is not None:
-            sample = develop_sample(variety, world, sample)
-            records[f"{i:06d}"] = variety_record(variety, world, size_wh)
-        write_scene_flow_sample(training, i, sample, exact)
-        if progress:
-            progress(i + 1, count)
+    work = functools.partial(_write_scene_flow_pair, training, seed, size_wh, exact, look)
+    results = _render_items(work, count, jobs, 1, progress)
+    records = {f"{i:06d}": record for i, record in enumerate(results) if record is not None}
     _write_metadata(Path(out), "scene-flow", seed, size_wh, look, records)
     return Path(out)
 
@@ -170,35 +240,44 @@ def _drive_date(index: int, look: str) -> str:
     return (first + datetime.timedelta(days=index)).strftime("%Y_%m_%d")
 
 
+def _raw_drive_name(d: int, look: str) -> str:
+    return f"{_drive_date(d, look)}_drive_{d + 1:04d}_sync"
+
+
+def _write_raw_drive(root: Path, frames: int, seed: int, size_wh: tuple[int, int], exact: bool, look: str,
+                     d: int, tick: Callable[[], None] | None) -> dict | None:
+    """Render and write raw drive ``d`` (and its date's calibration when it is the date's
+    first drive); its variety record (None for the kitti look)."""
+    name = _raw_drive_name(d, look)
+    world, variety = drive_world(seed, d, frames, "raw", look), world_variety(seed, "raw", d, look)
+    date_dir = root / name[:10]
+    if d == 0 or variety is not None:
+        K = world.intrinsics(size_wh)
+        write_calib_cam_to_cam(date_dir / "calib_cam_to_cam.txt", *projections(K, world.baseline), size_wh)
+    drive = date_dir / name
+    for k, left, right, sample in _drive_frames(world, size_wh, exact, variety):
+        write_rgb_png(drive / "image_02" / "data" / f"{k:010d}.png", left)
+        write_rgb_png(drive / "image_03" / "data" / f"{k:010d}.png", right)
+        if sample is not None:
+            write_exact(drive / "emr_exact" / f"{k:010d}.npz", sample)
+        (tick or _no_tick)()
+    write_poses(drive / "poses.txt", relative_poses(world))
+    stamps = "".join(_timestamp(k / FRAME_RATE, name[:10]) + "\n" for k in range(frames))
+    for camera in ("image_02", "image_03"):
+        atomic_write_text(drive / camera / "timestamps.txt", stamps)
+    return variety_record(variety, world, size_wh) if variety is not None else None
+
+
 def write_raw_tree(out: str | os.PathLike, drives: int, frames: int, seed: int,
                    size_wh: tuple[int, int] = REFERENCE_SIZE, progress: Progress | None = None,
-                   exact: bool = False, look: str = "kitti") -> Path:
+                   exact: bool = False, look: str = "kitti", jobs: int = 1) -> Path:
     """Render ``drives`` drives of ``frames`` frames into a KITTI raw tree with split lists."""
     size_wh, look = check_size(size_wh), check_look(look)
     root = Path(out)
-    names = [f"{_drive_date(d, look)}_drive_{d + 1:04d}_sync" for d in range(drives)]
-    done, records = 0, {}
-    for d, name in enumerate(names):
-        world, variety = drive_world(seed, d, frames, "raw", look), world_variety(seed, "raw", d, look)
-        date_dir = root / name[:10]
-        if d == 0 or variety is not None:
-            K = world.intrinsics(size_wh)
-            write_calib_cam_to_cam(date_dir / "calib_cam_to_cam.txt", *projections(K, world.baseline), size_wh)
-        if variety is not None:
-            records[name] = variety_record(variety, world, size_wh)
-        drive = date_dir / name
-        for k, left, right, sample in _drive_frames(world, size_wh, exact, variety):
-            write_rgb_png(drive / "image_02" / "data" / f"{k:010d}.png", left)
-            write_rgb_png(drive / "image_03" / "data" / f"{k:010d}.png", right)
-            if sample is not None:
-                write_exact(drive / "emr_exact" / f"{k:010d}.npz", sample)
-            done += 1
-            if progress:
-                progress(done, drives * frames)
-        write_poses(drive / "poses.txt", relative_poses(world))
-        stamps = "".join(_timestamp(k / FRAME_RATE, name[:10]) + "\n" for k in range(frames))
-        for camera in ("image_02", "image_03"):
-            atomic_write_text(drive / camera / "timestamps.txt", stamps)
+    names = [_raw_drive_name(d, look) for d in range(drives)]
+    work = functools.partial(_write_raw_drive, root, frames, seed, size_wh, exact, look)
+    results = _render_items(work, drives, jobs, frames, progress)
+    records = {name: record for name, record in zip(names, results) if record is not None}
     _write_split_lists(root, names, frames)
     _write_metadata(root, "raw", seed, size_wh, look, records)
     return root
@@ -223,27 +302,30 @@ def _write_split_lists(root: Path, names: list[str], frames: int) -> None:
     atomic_write_text(root / "kitti_valid.txt", lines(valid))
 
 
+def _write_odometry_sequence(root: Path, frames: int, seed: int, size_wh: tuple[int, int], look: str,
+                             s: int, tick: Callable[[], None] | None) -> dict | None:
+    """Render and write odometry sequence ``s``; its variety record (None for the kitti look)."""
+    world, variety = drive_world(seed, s, frames, "odometry", look), world_variety(seed, "odometry", s, look)
+    seq = root / "sequences" / f"{s:02d}"
+    left, right = projections(world.intrinsics(size_wh), world.baseline)
+    write_odometry_calib(seq / "calib.txt", OdometryCalib(P=(left, right, left, right), Tr=np.eye(4)[:3]))
+    atomic_write_text(seq / "times.txt", "".join(f"{k / FRAME_RATE:e}\n" for k in range(frames)))
+    for k, left_img, right_img, _ in _drive_frames(world, size_wh, False, variety):
+        write_rgb_png(seq / "image_2" / f"{k:06d}.png", left_img)
+        write_rgb_png(seq / "image_3" / f"{k:06d}.png", right_img)
+        (tick or _no_tick)()
+    write_poses(root / "poses" / f"{s:02d}.txt", relative_poses(world))
+    return variety_record(variety, world, size_wh) if variety is not None else None
+
+
 def write_odometry_tree(out: str | os.PathLike, sequences: int, frames: int, seed: int,
                         size_wh: tuple[int, int] = REFERENCE_SIZE, progress: Progress | None = None,
-                        look: str = "kitti") -> Path:
+                        look: str = "kitti", jobs: int = 1) -> Path:
     """Render ``sequences`` sequences of ``frames`` frames into a KITTI odometry tree."""
     size_wh, look = check_size(size_wh), check_look(look)
     root = Path(out)
-    done, records = 0, {}
-    for s in range(sequences):
-        world, variety = drive_world(seed, s, frames, "odometry", look), world_variety(seed, "odometry", s, look)
-        if variety is not None:
-            records[f"{s:02d}"] = variety_record(variety, world, size_wh)
-        seq = root / "sequences" / f"{s:02d}"
-        left, right = projections(world.intrinsics(size_wh), world.baseline)
-        write_odometry_calib(seq / "calib.txt", OdometryCalib(P=(left, right, left, right), Tr=np.eye(4)[:3]))
-        atomic_write_text(seq / "times.txt", "".join(f"{k / FRAME_RATE:e}\n" for k in range(frames)))
-        for k, left_img, right_img, _ in _drive_frames(world, size_wh, False, variety):
-            write_rgb_png(seq / "image_2" / f"{k:06d}.png", left_img)
-            write_rgb_png(seq / "image_3" / f"{k:06d}.png", right_img)
-            done += 1
-            if progress:
-                progress(done, sequences * frames)
-        write_poses(root / "poses" / f"{s:02d}.txt", relative_poses(world))
+    work = functools.partial(_write_odometry_sequence, root, frames, seed, size_wh, look)
+    results = _render_items(work, sequences, jobs, frames, progress)
+    records = {f"{s:02d}": record for s, record in enumerate(results) if record is not None}
     _write_metadata(root, "odometry", seed, size_wh, look, records)
     return root

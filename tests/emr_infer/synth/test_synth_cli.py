@@ -102,6 +102,23 @@ def test_kitti_look_is_the_default(tmp_path):
     assert not (tmp_path / "a" / "emr_synth.json").exists()
 
 
+@pytest.mark.parametrize("command", [["scene-flow", "--count", 3], ["raw", "--drives", 3, "--frames", 2, "--exact"],
+                                     ["odometry", "--sequences", 3, "--frames", 2]])
+def test_jobs_write_the_same_bytes_as_one_process(tmp_path, command):
+    """Three items on two processes (varied look, so the draws' record is merged too)."""
+    for name, jobs in (("one", 1), ("two", 2)):
+        result = run(*command, "--out", tmp_path / name, "--look", "varied", "--jobs", jobs, *SMALL)
+        assert result.exit_code == 0, result.output
+    one, two = _tree_bytes(tmp_path / "one"), _tree_bytes(tmp_path / "two")
+    assert len(one) > 10 and one == two
+
+
+def test_bad_jobs_is_one_line_and_writes_nothing(tmp_path):
+    line = _one_error_line(run("raw", "--out", tmp_path / "o", "--jobs", 0, *SMALL))
+    assert "--jobs must be at least 1, got 0" in line
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.parametrize("command", [["scene-flow", "--count", 1], ["raw", "--drives", 1, "--frames", 2],
                                      ["odometry", "--sequences", 1, "--frames", 2]])
 @pytest.mark.parametrize("look", ["vivid", "KITTI", ""])
