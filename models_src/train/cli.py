@@ -36,6 +36,9 @@ RECIPES: dict[str, dict[str, Any]] = {
 }
 #: Options a resumed run may set (everything else comes from the checkpoint).
 RESUME_OPTIONS = {"out", "resume", "max_steps", "time_limit", "pack_to", "quiet"}
+#: Data paths a resumed run may move: the same data at another place (another machine),
+#: checked against the checkpoint's sample counts.
+RESUME_PATHS = {"data": "raw_root", "split": "split", "real_frames": "real_frames"}
 #: Names of stage selections besides comma lists ("1,2").
 STAGE_NAMES = {"both": (1, 2), "all": (0, 1, 2)}
 ABLATIONS = ("emr", "mrl", "gd", "ivs")
@@ -173,10 +176,11 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
     if resume:
         given = sorted(name for name in ctx.params
                        if ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE
-                       and name not in RESUME_OPTIONS)
+                       and name not in RESUME_OPTIONS | RESUME_PATHS.keys())
         if given:
             raise EmrError(f"--resume continues the stored config; it cannot change {given} "
-                           f"(only --max-steps, --time-limit and --pack-to)")
+                           f"(only --max-steps, --time-limit, --pack-to and where the data "
+                           f"lie: --data, --split, --real-frames)")
         return
     occupied = out.exists() and (not out.is_dir() or any(out.iterdir()))
     if occupied and int(os.environ.get("RANK", "0")) == 0:
@@ -235,7 +239,7 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
                                             "a packed copy put there).")
 @click.option("--pack-to", type=click.Path(path_type=Path),
               help="Also write a packed copy of last.pt here at every checkpoint (Adam's moments "
-                   "in 8 bits: about 40 % of the size; resumes closely, not bit for bit).")
+                   "in 8 bits: about half the size; resumes closely, not bit for bit).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.pass_context
 def train_cmd(ctx: click.Context, **options: Any) -> None:
@@ -253,9 +257,14 @@ def train_cmd(ctx: click.Context, **options: Any) -> None:
             config = build_config(options)
         except ValueError as err:
             raise EmrError(f"invalid training options: {err}") from None
+    moved = {field: options[name] for name, field in RESUME_PATHS.items()
+             if resume and ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE}
+    if "real_frames" in moved:
+        moved["real_frames"] = tuple(moved["real_frames"])
     result = train(config, out, resume=resume, init=options["init"],
                    max_steps=options["max_steps"] if resume else None, time_limit=limit,
-                   pack_to=options["pack_to"], progress=not options["quiet"])
+                   pack_to=options["pack_to"], data_paths=moved or None,
+                   progress=not options["quiet"])
     loss = result.last_record.get("loss")
     summary = f", last loss {loss:.4f}" if loss is not None else ""
     click.echo(f"trained {result.steps} steps{summary}; final checkpoint {result.final}")

@@ -12,7 +12,7 @@ everything the next step depends on.
 
 A *packed* checkpoint (``emr train --pack-to``, the copy a long run keeps in the repository) is
 the same file with Adam's two moments stored as 8-bit codes of ``log2|x|`` per block of
-:data:`PACK_BLOCK` values (``train_state["optimizer_packing"] == PACKING``): about 40 % of the
+:data:`PACK_BLOCK` values (``train_state["optimizer_packing"] == PACKING``): about half the
 full size for the compact model (14.8 MB instead of 28.1 MB). Weights, step and RNG are
 exact; a moment comes back within half a code step of its block's log range (at most 3.3 %
 relative for the second moment and 6.8 % for the first, in 2^24 below the block's largest

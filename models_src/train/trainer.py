@@ -127,6 +127,14 @@ def _initial_weights(model: torch.nn.Module, path: str | Path) -> None:
     model.load_state_dict(source.state_dict())
 
 
+def _check_moved_data(found: Mapping[str, Any], stored: Mapping[str, Any]) -> None:
+    """The moved data of a resumed run must be the same data: as many samples in each part."""
+    if found.get("samples_per_part") != stored.get("samples_per_part"):
+        raise EmrError(f"the data given on resume hold {found.get('samples_per_part')} samples "
+                       f"per part, the run was trained on {stored.get('samples_per_part')}: "
+                       f"--data, --split and --real-frames may only move the same data")
+
+
 class Trainer:
     """One run (see the module docstring); build it, then :meth:`run`.
 
@@ -140,13 +148,16 @@ class Trainer:
         time_limit: stop after this many seconds of wall clock from the start of :meth:`run`.
         pack_to: also write a packed copy of ``last.pt`` here at every checkpoint (the copy a
             run keeps in a repository; see :mod:`models_src.train.state`).
+        data_paths: on resume, the data at another place: ``DataConfig`` path fields
+            (``raw_root``, ``split``, ``real_frames``) replacing the stored ones; the data
+            found there must have the checkpoint's number of samples in every part.
         progress: show the rich progress bar (rank 0).
     """
 
     def __init__(self, config: TrainConfig, out_dir: str | Path, *, resume: bool = False,
                  init: str | Path | None = None, max_steps: int | None = None,
                  time_limit: float | None = None, pack_to: str | Path | None = None,
-                 progress: bool = False) -> None:
+                 data_paths: Mapping[str, Any] | None = None, progress: bool = False) -> None:
         self.out = Path(out_dir)
         self.time_limit = time_limit
         self.pack_to = Path(pack_to) if pack_to is not None else None
@@ -154,6 +165,8 @@ class Trainer:
         self.env = init_distributed()
         checkpoint = load_training_checkpoint(self.out / LAST) if resume else None
         config = checkpoint.config if checkpoint else config
+        if checkpoint is not None and data_paths:
+            config = dataclasses.replace(config, data=dataclasses.replace(config.data, **data_paths))
         if max_steps is not None:
             config = dataclasses.replace(
                 config, schedule=dataclasses.replace(config.schedule, max_steps=max_steps))
@@ -178,6 +191,8 @@ class Trainer:
         self.sampler = sampler_for(self.dataset, config.data, self.env.world_size, self.env.rank,
                                    config.seed)
         self.info_base = {"data": describe(self.dataset, config.data)}
+        if checkpoint is not None and data_paths:
+            _check_moved_data(self.info_base["data"], checkpoint.training_info.get("data", {}))
         self.progress = Progress()
         self.resumed = checkpoint is not None
         if checkpoint is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +15,8 @@ from emr_infer.errors import EmrError
 from models_src.train.cli import (build_config, parse_duration, parse_epochs,
                                   parse_loss_settings, parse_size, parse_stages)
 from models_src.train.log import LOG_NAME, read_log
+from models_src.train.state import load_training_checkpoint
+from tests.models_src.train.fake_raw import make_textured_raw_tree
 
 ROOT = Path(__file__).resolve().parents[3]
 TINY = ["--resize", "80x72", "--crop", "64x64", "--iters", "2", "--batch-size", "1",
@@ -49,6 +52,27 @@ def test_non_empty_out_without_resume_is_refused(raw_root, tmp_path):
 def test_resume_refuses_to_change_the_config(tmp_path):
     result = _invoke("--out", str(tmp_path), "--resume", "--iters", "3")
     assert result.exit_code == 2 and "cannot change ['iters']" in result.output
+
+
+def test_resume_takes_the_same_data_at_another_place_and_refuses_other_data(raw_root, tmp_path):
+    """A run moved to another machine: --data may point at a copy of its tree (the stored
+    config then names the copy); a tree with another number of pairs is refused."""
+    straight, moved = tmp_path / "straight", tmp_path / "moved"
+    for out in (straight, moved):
+        steps = "3" if out is straight else "1"
+        result = _invoke("--data", str(raw_root), "--epochs", "2,0", "--max-steps", steps,
+                         "--out", str(out), *TINY)
+        assert result.exit_code == 0, result.output
+    copy = shutil.copytree(raw_root, tmp_path / "elsewhere")
+    other = make_textured_raw_tree(tmp_path / "other", frames=4)
+    result = _invoke("--out", str(moved), "--resume", "--data", str(other), "--max-steps", "3")
+    assert result.exit_code == 2 and "hold [3] samples per part, the run was trained on [2]" \
+        in result.output
+    result = _invoke("--out", str(moved), "--resume", "--data", str(copy), "--max-steps", "3")
+    assert result.exit_code == 0, result.output
+    losses = [[r["loss"] for r in read_log(out / LOG_NAME)] for out in (straight, moved)]
+    assert len(losses[1]) == 3 and losses[0] == pytest.approx(losses[1], rel=1e-5)
+    assert load_training_checkpoint(moved / "last.pt").config.data.raw_root == str(copy)
 
 
 def test_resume_of_an_empty_folder_is_an_error(tmp_path):
