@@ -3,12 +3,14 @@
 # card's 900000). Two `emr synth raw --exact` trees (KITTI look, seed 1000; varied look,
 # seed 2000) joined into one KITTI raw root: the KITTI-look drives are linked under the date
 # 2001_01_01 so that their names cannot collide with the varied tree's dates.
-# Usage: data.sh DATA_DIR   (about 20 minutes on 2 cores; skips what exists)
+# Usage: data.sh DATA_DIR   (skips what exists; JOBS rendering processes, default all cores:
+# the same bytes whatever JOBS is)
 set -euo pipefail
 D=${1:?usage: data.sh DATA_DIR}
+JOBS=${JOBS:-$(nproc)}
 mkdir -p "$D"
-[ -f "$D/kitti/kitti_full.txt" ] || emr synth raw --out "$D/kitti" --seed 1000 --size 400x120 --drives 30 --frames 20 --exact
-[ -f "$D/varied/kitti_full.txt" ] || emr synth raw --out "$D/varied" --seed 2000 --size 400x120 --drives 40 --frames 20 --exact --look varied
+[ -f "$D/kitti/kitti_full.txt" ] || emr synth raw --out "$D/kitti" --seed 1000 --size 400x120 --drives 30 --frames 20 --exact --jobs "$JOBS"
+[ -f "$D/varied/kitti_full.txt" ] || emr synth raw --out "$D/varied" --seed 2000 --size 400x120 --drives 40 --frames 20 --exact --look varied --jobs "$JOBS"
 python3 - "$D" <<'PY'
 import sys
 from pathlib import Path

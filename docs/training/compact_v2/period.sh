@@ -15,7 +15,7 @@ export OMP_NUM_THREADS=$THREADS MKL_NUM_THREADS=$THREADS
 
 $DOC/data.sh "$DATA"
 [ -f "$CARD_TREE/training/image_2/000000_10.png" ] || \
-  emr synth scene-flow --out "$CARD_TREE" --seed 900000 --count 50 --size 1242x375
+  emr synth scene-flow --out "$CARD_TREE" --seed 900000 --count 50 --size 1242x375 --jobs "$(nproc)"
 
 # A fresh machine: put the packed checkpoint and the log kept here into the run folder.
 if [ ! -f "$RUN/last.pt" ] && [ -f "$DOC/last.pt" ]; then
@@ -36,4 +36,4 @@ emr export --checkpoint "$RUN/final.pt" --iters 12 --size 400x120 -o "$RUN/$NAME
 emr card --model "$RUN/$NAME.onnx" --synthetic-tree "$CARD_TREE" --json "$DOC/card_$NAME.json" \
   --markdown "$DOC/card_$NAME.md"
 emr curves docs/training/warm_start/B1_train_log.jsonl "$DOC/train_log.jsonl.gz" -o "$DOC/curves.png" \
-  --terms loss,sup_flow,sup_disp,sup_twist_t,sup_ego_t,sup_rigidity
+  --terms loss,sup_flow,sup_disp,sup_twist_t,sup_ego_t,sup_rigidity --size 800x450
