@@ -131,13 +131,17 @@ def _worker_start() -> None:
     cv2.setNumThreads(1)
 
 
+def _no_tick() -> None:
+    """A worker's ``tick``: its progress is counted by the parent, per item."""
+
+
 def _render_items(work: Callable[..., object], count: int, jobs: int, frames_each: int,
                   progress: Progress | None) -> list:
     """``work(i, tick)`` for i < ``count``, results in order; ``tick()`` after each frame.
     With ``jobs`` > 1 the items run on a pool of one-thread processes (``work`` must be a
     picklable module-level function or partial) and progress counts whole items."""
     total = count * frames_each
-    if jobs <= 1:
+    if jobs <= 1 or count <= 1:
         done = 0
 
         def tick() -> None:
@@ -151,19 +155,15 @@ def _render_items(work: Callable[..., object], count: int, jobs: int, frames_eac
             max_workers=min(jobs, count), mp_context=multiprocessing.get_context("spawn"),
             initializer=_worker_start) as pool:
         results = []
-        for i, result in enumerate(pool.map(work, range(count), [None] * count)):
+        for i, result in enumerate(pool.map(work, range(count), [_no_tick] * count)):
             results.append(result)
             if progress:
                 progress((i + 1) * frames_each, total)
         return results
 
 
-def _no_tick() -> None:
-    pass
-
-
 def _write_scene_flow_pair(training: Path, seed: int, size_wh: tuple[int, int], exact: bool, look: str,
-                           i: int, tick: Callable[[], None] | None) -> dict | None:
+                           i: int, tick: Callable[[], None]) -> dict | None:
     """Render and write pair ``i``; its variety record (None for the kitti look)."""
     world, variety = scene_flow_world(seed, i, look), world_variety(seed, "scene-flow", i, look)
     sample = render_pair(world, 0, size_wh)
@@ -172,7 +172,7 @@ def _write_scene_flow_pair(training: Path, seed: int, size_wh: tuple[int, int], 
         sample = develop_sample(variety, world, sample)
         record = variety_record(variety, world, size_wh)
     write_scene_flow_sample(training, i, sample, exact)
-    (tick or _no_tick)()
+    tick()
     return record
 
 
@@ -245,7 +245,7 @@ def _raw_drive_name(d: int, look: str) -> str:
 
 
 def _write_raw_drive(root: Path, frames: int, seed: int, size_wh: tuple[int, int], exact: bool, look: str,
-                     d: int, tick: Callable[[], None] | None) -> dict | None:
+                     d: int, tick: Callable[[], None]) -> dict | None:
     """Render and write raw drive ``d`` (and its date's calibration when it is the date's
     first drive); its variety record (None for the kitti look)."""
     name = _raw_drive_name(d, look)
@@ -260,7 +260,7 @@ def _write_raw_drive(root: Path, frames: int, seed: int, size_wh: tuple[int, int
         write_rgb_png(drive / "image_03" / "data" / f"{k:010d}.png", right)
         if sample is not None:
             write_exact(drive / "emr_exact" / f"{k:010d}.npz", sample)
-        (tick or _no_tick)()
+        tick()
     write_poses(drive / "poses.txt", relative_poses(world))
     stamps = "".join(_timestamp(k / FRAME_RATE, name[:10]) + "\n" for k in range(frames))
     for camera in ("image_02", "image_03"):
@@ -303,7 +303,7 @@ def _write_split_lists(root: Path, names: list[str], frames: int) -> None:
 
 
 def _write_odometry_sequence(root: Path, frames: int, seed: int, size_wh: tuple[int, int], look: str,
-                             s: int, tick: Callable[[], None] | None) -> dict | None:
+                             s: int, tick: Callable[[], None]) -> dict | None:
     """Render and write odometry sequence ``s``; its variety record (None for the kitti look)."""
     world, variety = drive_world(seed, s, frames, "odometry", look), world_variety(seed, "odometry", s, look)
     seq = root / "sequences" / f"{s:02d}"
@@ -313,7 +313,7 @@ def _write_odometry_sequence(root: Path, frames: int, seed: int, size_wh: tuple[
     for k, left_img, right_img, _ in _drive_frames(world, size_wh, False, variety):
         write_rgb_png(seq / "image_2" / f"{k:06d}.png", left_img)
         write_rgb_png(seq / "image_3" / f"{k:06d}.png", right_img)
-        (tick or _no_tick)()
+        tick()
     write_poses(root / "poses" / f"{s:02d}.txt", relative_poses(world))
     return variety_record(variety, world, size_wh) if variety is not None else None
 
