@@ -1,6 +1,6 @@
-"""The measured accuracy of an exported model, with trivial baselines beside it (MODEL.md's numbers).
+"""The measured accuracy of an exported model, with baselines beside it (MODEL.md's numbers).
 
-Three predictors are scored with the same metric code on the same data:
+Four predictors are scored with the same metric code on the same data:
 
 - ``model``: the ONNX model through :class:`~emr_infer.predictor.Predictor`.
 - ``zero_flow``: flow = 0 everywhere and T_ego = identity (nothing moves).
@@ -70,8 +70,8 @@ from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.errors import EmrError
 from emr_infer.evaluate_model import evaluate_sceneflow_model, odometry_pairs, sequence_trajectory
 from emr_infer.geometry.camera import Intrinsics
-from emr_infer.images import load_image
 from emr_infer.geometry.se3 import chain_trajectory, relative_motions, se3_inverse, so3_log
+from emr_infer.images import load_image
 from emr_infer.kitti import png
 from emr_infer.kitti.calib import raw_calib_for_width
 from emr_infer.kitti.datasets import KittiOdometry, SceneFlow2015
