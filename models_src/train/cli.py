@@ -131,7 +131,8 @@ def build_config(options: dict[str, Any]):
     base = train_preset(options["config"])
     stages = parse_stages(options["stage"])
     schedule = dataclasses.replace(base.schedule, stages=stages)
-    for key in ("batch_size", "max_steps", "lr", "stage0_lr"):
+    for key in ("batch_size", "max_steps", "lr", "stage0_lr", "cycle_steps", "warmup",
+                "grad_clip"):
         if options[key] is not None:
             schedule = dataclasses.replace(schedule, **{key: options[key]})
     if options["epochs"]:
@@ -211,6 +212,15 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
                                    "clock: 90s, 8m, 1.5h; --resume continues.")
 @click.option("--stage0-lr", type=click.FloatRange(min=0, min_open=True),
               help="Constant learning rate of stage 0 (2e-4).")
+@click.option("--cycle-steps", type=click.IntRange(min=2),
+              help="One-cycle schedule (RAFT's): the rate warms up linearly to the stage's rate "
+                   "over --warmup of these steps, falls linearly to about 0 at the last, and the "
+                   "run ends there (default: the paper's step schedule).")
+@click.option("--warmup", type=click.FloatRange(0, 1, max_open=True),
+              help="Warm-up fraction of --cycle-steps (0.05).")
+@click.option("--grad-clip", type=click.FloatRange(min=0, min_open=True),
+              help="Scale each step's gradient down to this global L2 norm (RAFT: 1.0; "
+                   "default: no clipping).")
 @click.option("--sup-mix", type=click.FloatRange(min=0),
               help="Weight of the supervised terms in stages 1-2 for samples with exact ground "
                    "truth (0 = the paper).")

@@ -19,6 +19,14 @@ at the start of every epoch: with the defaults 1e-4 for epochs 0-19, 5e-5 for 20
 2.5e-5 for 25-29, 1.25e-5 for 30-39 and 6.25e-6 for 40-49. The schedule is this pure function
 of the epoch, so it needs no state of its own to resume.
 
+One cycle (``cycle_steps``, not in the paper; RAFT's schedule): the epoch's rate above is the
+peak of a cycle of ``cycle_steps`` optimiser steps counted from the run's first step. The rate
+rises linearly over the first ``warmup`` fraction of the cycle (W = ``max(1, round(warmup *
+cycle_steps))`` steps; step s, counted from 0, gets ``(s + 1) / W`` of the peak) and then falls
+linearly, ``(cycle_steps - s) / (cycle_steps - W)`` of it, so the last step of the cycle has
+``1 / (cycle_steps - W)``; the run ends with the cycle. A pure function of the step, too.
+``grad_clip`` scales the gradient down to that global L2 norm when it is longer (RAFT: 1.0).
+
 Sizes: frames are resized to ``resize_wh`` and a ``crop_wh`` crop (10 % off every side on
 average) is what the network sees; the uncropped frame is kept for full-image warping.
 """
@@ -118,6 +126,8 @@ class ScheduleConfig:
         betas: Adam's (beta1, beta2).
         batch_size: samples per step per rank.
         max_steps: stop after this many optimiser steps in total (smoke runs), or None.
+        cycle_steps, warmup: the one-cycle schedule (module docstring), or None.
+        grad_clip: the largest global gradient norm, or None (no clipping).
     """
 
     stages: tuple[int, ...] = (1, 2)
@@ -130,6 +140,9 @@ class ScheduleConfig:
     betas: tuple[float, float] = (0.5, 0.999)
     batch_size: int = 4
     max_steps: int | None = None
+    cycle_steps: int | None = None
+    warmup: float = 0.05
+    grad_clip: float | None = None
 
     def __post_init__(self) -> None:
         if (not self.stages or any(s not in STAGES for s in self.stages)
@@ -145,6 +158,12 @@ class ScheduleConfig:
             raise ValueError("need batch_size >= 1, lr > 0 and 0 < lr_gamma <= 1")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.cycle_steps is not None and self.cycle_steps < 2:
+            raise ValueError(f"cycle_steps must be >= 2, got {self.cycle_steps}")
+        if not 0 <= self.warmup < 1:
+            raise ValueError(f"warmup must be a fraction in [0, 1), got {self.warmup}")
+        if self.grad_clip is not None and not self.grad_clip > 0:
+            raise ValueError(f"grad_clip must be > 0, got {self.grad_clip}")
 
 
 @dataclass(frozen=True)
@@ -217,6 +236,28 @@ def learning_rate(schedule: ScheduleConfig, global_epoch: int) -> float:
         return schedule.stage0_lr
     passed = sum(epoch >= m for m in schedule.lr_milestones)
     return schedule.lr * schedule.lr_gamma ** passed
+
+
+def cycle_factor(schedule: ScheduleConfig, step: int) -> float:
+    """The one-cycle multiplier of the rate at step ``step`` (0-based); 1 without a cycle."""
+    cycle = schedule.cycle_steps
+    if cycle is None:
+        return 1.0
+    warm = warmup_steps(schedule)
+    if step < warm:
+        return (step + 1) / warm
+    return max(cycle - step, 0) / (cycle - warm)
+
+
+def warmup_steps(schedule: ScheduleConfig) -> int:
+    """W of the one cycle: ``max(1, round(warmup * cycle_steps))``, below ``cycle_steps``."""
+    return min(max(1, round(schedule.warmup * schedule.cycle_steps)), schedule.cycle_steps - 1)
+
+
+def step_limit(schedule: ScheduleConfig) -> int | None:
+    """The step the run ends at: the smaller of ``max_steps`` and ``cycle_steps`` (None: neither)."""
+    limits = [v for v in (schedule.max_steps, schedule.cycle_steps) if v is not None]
+    return min(limits) if limits else None
 
 
 def to_dict(config: TrainConfig) -> dict[str, Any]:

@@ -42,7 +42,8 @@ from emr_infer.errors import EmrError
 from export.checkpoint import load_checkpoint, save_checkpoint
 from models_src.config import build_model
 from models_src.config import to_dict as model_to_dict
-from models_src.train.config import TrainConfig, learning_rate, stage_plan, to_dict
+from models_src.train.config import (TrainConfig, cycle_factor, learning_rate, stage_plan,
+                                     step_limit, to_dict)
 from models_src.train.data import (batches_per_epoch, build_dataset, describe, make_loader,
                                    sampler_for, set_epoch)
 from models_src.train.log import LOG_NAME, JsonlLog, ProgressBar, drop_after
@@ -215,10 +216,10 @@ class Trainer:
         set_rng_state(checkpoint.rng)
 
     def total_steps(self) -> int:
-        """Steps of the whole run (the plan's epochs, capped by ``max_steps``)."""
+        """Steps of the whole run (the plan's epochs, capped by ``max_steps`` and ``cycle_steps``)."""
         per_epoch = batches_per_epoch(self.sampler, self.config.schedule.batch_size)
         total = sum(epochs for _, _, epochs in stage_plan(self.config.schedule)) * per_epoch
-        limit = self.config.schedule.max_steps
+        limit = step_limit(self.config.schedule)
         return min(total, limit) if limit is not None else total
 
     def training_info(self) -> dict[str, Any]:
@@ -255,8 +256,12 @@ class Trainer:
             raise FloatingPointError(f"non-finite loss at step {self.progress.step + 1}: "
                                      f"{ {k: float(v) for k, v in terms.items()} }")
         total.backward()
+        clip = self.config.schedule.grad_clip
+        norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(),
+                                              clip if clip is not None else float("inf"))
         self.optimizer.step()
-        values = {"loss": float(total.detach()), **{k: float(v) for k, v in terms.items()}}
+        values = {"loss": float(total.detach()), **{k: float(v) for k, v in terms.items()},
+                  "grad_norm": float(norm)}
         values = mean_over_ranks(values, self.env)
         return {**values, "seconds": round(time.perf_counter() - start, 4),
                 "cpu_seconds": round(time.process_time() - cpu, 4)}
@@ -293,24 +298,26 @@ class Trainer:
         return late
 
     def _epoch(self, stage: int, epoch: int, log: JsonlLog | None, bar: ProgressBar) -> bool:
-        """Run (the rest of) one global epoch; False when ``max_steps`` or the time limit
-        stopped the run."""
+        """Run (the rest of) one global epoch; False when ``max_steps``, the end of the one cycle
+        or the time limit stopped the run."""
         schedule = self.config.schedule
         skip = self.progress.batch if epoch == self.progress.epoch else 0
         self.progress = Progress(self.progress.step, epoch, skip)
         self.sampler.set_epoch(epoch)
         self.sampler.set_start(skip * schedule.batch_size)
         set_epoch(self.dataset, epoch, stage)
-        lr = learning_rate(schedule, epoch)
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
+        peak = learning_rate(schedule, epoch)
+        limit = step_limit(schedule)
         loader = make_loader(self.dataset, self.sampler, schedule.batch_size,
                              self.config.data.workers, self.config.seed, epoch)
         for index, batch in enumerate(loader, start=skip):
-            if schedule.max_steps is not None and self.progress.step >= schedule.max_steps:
+            if limit is not None and self.progress.step >= limit:
                 return False
             if self._out_of_time():
                 return False
+            lr = peak * cycle_factor(schedule, self.progress.step)
+            for group in self.optimizer.param_groups:
+                group["lr"] = lr
             values = self.step(batch, stage)
             self.progress = Progress(self.progress.step + 1, epoch, index + 1)
             record = {"step": self.progress.step, "epoch": epoch, "stage": stage, "lr": lr,
@@ -321,7 +328,7 @@ class Trainer:
                 log.write(record)
             if self.progress.step % self.config.checkpoint_every == 0:
                 self.save()
-        if schedule.max_steps is not None and self.progress.step >= schedule.max_steps:
+        if limit is not None and self.progress.step >= limit:
             return False
         self.progress = Progress(self.progress.step, epoch + 1, 0)
         self._validate(epoch, log)

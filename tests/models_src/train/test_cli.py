@@ -137,6 +137,15 @@ def test_stage_0_and_the_mix_read_the_exact_ground_truth(raw_root):
     assert not paper.data.exact_gt and paper.loss.sup_mix == 0.0 and paper.schedule.stages == (1, 2)
 
 
+def test_one_cycle_and_clipping_options_reach_the_schedule(raw_root):
+    config = build_config(_options("--data", str(raw_root), "--stage", "0", "--cycle-steps", "1400",
+                                   "--warmup", "0.1", "--grad-clip", "1"))
+    schedule = config.schedule
+    assert (schedule.cycle_steps, schedule.warmup, schedule.grad_clip) == (1400, 0.1, 1.0)
+    plain = build_config(_options("--data", str(raw_root))).schedule
+    assert (plain.cycle_steps, plain.warmup, plain.grad_clip) == (None, 0.05, None)
+
+
 def test_loss_settings_switch_terms_and_bad_ones_are_refused(raw_root):
     config = build_config(_options("--data", str(raw_root), "--stage", "0", "--loss", "sup_twist_r=0",
                                    "--loss", "l_g=0.25"))

@@ -8,8 +8,9 @@ import json
 import pytest
 
 from emr_infer.errors import EmrError
-from models_src.train.config import (DataConfig, ScheduleConfig, TrainConfig, from_dict,
-                                     learning_rate, stage_plan, to_dict, train_preset)
+from models_src.train.config import (DataConfig, ScheduleConfig, TrainConfig, cycle_factor,
+                                     from_dict, learning_rate, stage_plan, step_limit, to_dict,
+                                     train_preset, warmup_steps)
 
 
 @pytest.mark.parametrize("epoch, lr", [(0, 1e-4), (19, 1e-4), (20, 5e-5), (24, 5e-5),
@@ -42,6 +43,23 @@ def test_stage_0_comes_first_and_the_paper_epochs_count_from_its_end(stages, pla
 def test_stage_0_has_its_own_rate_and_the_paper_milestones_shift_by_its_epochs(epoch, lr):
     schedule = ScheduleConfig(stages=(0, 1, 2), stage0_epochs=3, stage0_lr=3e-4)
     assert learning_rate(schedule, epoch) == pytest.approx(lr, rel=1e-12)
+
+
+@pytest.mark.parametrize("step, factor", [(0, 0.1), (4, 0.5), (9, 1.0), (10, 1.0), (55, 0.5),
+                                          (99, 1 / 90), (100, 0.0)])
+def test_one_cycle_warms_up_over_its_first_tenth_then_falls_linearly(step, factor):
+    """100 steps, warm-up 0.1: W = 10; step s < 10 gets (s + 1) / 10, then (100 - s) / 90."""
+    schedule = ScheduleConfig(cycle_steps=100, warmup=0.1)
+    assert warmup_steps(schedule) == 10
+    assert cycle_factor(schedule, step) == pytest.approx(factor, rel=1e-12)
+
+
+def test_without_a_cycle_the_factor_is_one_and_the_cycle_ends_the_run():
+    assert cycle_factor(ScheduleConfig(), 12345) == 1.0
+    assert step_limit(ScheduleConfig()) is None
+    assert step_limit(ScheduleConfig(cycle_steps=50)) == 50
+    assert step_limit(ScheduleConfig(cycle_steps=50, max_steps=20)) == 20
+    assert warmup_steps(ScheduleConfig(cycle_steps=2, warmup=0.0)) == 1
 
 
 def test_real_intrinsics_are_one_for_every_folder_or_one_per_folder():
@@ -86,8 +104,8 @@ def test_from_dict_refuses_another_version():
 
 def test_from_dict_refuses_unknown_keys():
     data = to_dict(TrainConfig())
-    data["schedule"]["warmup"] = 3
-    with pytest.raises(EmrError, match="warmup"):
+    data["schedule"]["restarts"] = 3
+    with pytest.raises(EmrError, match="restarts"):
         from_dict(data)
 
 
@@ -106,6 +124,9 @@ def test_from_dict_refuses_unknown_keys():
     lambda: DataConfig(real_frames=("/y",), real_intrinsics=(1, 1, 1)),
     lambda: ScheduleConfig(batch_size=0),
     lambda: ScheduleConfig(max_steps=0),
+    lambda: ScheduleConfig(cycle_steps=1),
+    lambda: ScheduleConfig(warmup=1.0),
+    lambda: ScheduleConfig(grad_clip=0.0),
     lambda: DataConfig(crop_wh=(100, 64)),
     lambda: DataConfig(resize_wh=(320, 96), crop_wh=(640, 192)),
     lambda: DataConfig(real_frames=("/x",)),

@@ -53,6 +53,39 @@ def test_stage_0_then_2_logs_every_supervised_term_and_the_mix_only_when_asked(e
     assert mixed["w_sup_flow"] == pytest.approx(0.1 * mixed["sup_flow"], rel=1e-5)
 
 
+def test_one_cycle_sets_the_rate_every_step_and_ends_the_run(exact_root, tmp_path):
+    """4 steps, warm-up 0.25 (W = 1): the peak 2e-4 at step 1, then 3/3, 2/3, 1/3 of it."""
+    config = _supervised(exact_root, stages=(0,), batch_size=1, max_steps=None)
+    config = dataclasses.replace(config, schedule=dataclasses.replace(
+        config.schedule, stage0_epochs=10, cycle_steps=4, warmup=0.25))
+    result = train(config, tmp_path)
+    records = read_log(tmp_path / LOG_NAME)
+    assert result.steps == 4 and [r["step"] for r in records] == [1, 2, 3, 4]
+    assert [r["lr"] for r in records] == pytest.approx([2e-4, 2e-4, 2e-4 * 2 / 3, 2e-4 / 3])
+    assert all(r["grad_norm"] > 0 for r in records)
+
+
+def test_gradient_clipping_scales_the_gradient_to_the_bound(exact_root, tmp_path):
+    """A clip of 1e-9 scales the first step's gradient by 1e-9 / |g|: Adam's second moment is
+    the unclipped run's times that ratio squared, and the logged norm is |g| in both runs."""
+    runs = {}
+    for name, clip in (("plain", None), ("clipped", 1e-9)):
+        config = _supervised(exact_root, stages=(0,), batch_size=1, max_steps=1)
+        config = dataclasses.replace(config, schedule=dataclasses.replace(config.schedule,
+                                                                          grad_clip=clip))
+        train(config, tmp_path / name)
+        runs[name] = (read_log(tmp_path / name / LOG_NAME)[0],
+                      load_training_checkpoint(tmp_path / name / LAST))
+    (plain, plain_state), (clipped, clipped_state) = runs["plain"], runs["clipped"]
+    assert clipped["grad_norm"] == pytest.approx(plain["grad_norm"], rel=1e-6)
+    assert plain["grad_norm"] > 1e-6
+    ratio = 1e-9 / plain["grad_norm"]
+    name = next(iter(plain_state.optimizer["state"]))
+    v_plain = plain_state.optimizer["state"][name]["exp_avg_sq"]
+    v_clipped = clipped_state.optimizer["state"][name]["exp_avg_sq"]
+    torch.testing.assert_close(v_clipped, v_plain * ratio ** 2, rtol=1e-3, atol=1e-30)
+
+
 def test_stage_1_mix_adds_only_the_depth_terms(exact_root, tmp_path):
     train(_supervised(exact_root, stages=(1,), batch_size=2, max_steps=1, sup_mix=0.5), tmp_path)
     (record,) = read_log(tmp_path / LOG_NAME)
