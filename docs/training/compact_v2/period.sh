@@ -1,39 +1,48 @@
 #!/bin/bash
-# One working period of the compact_v2 run (MODEL.md, "compact_v2"): resume the run from the
-# packed checkpoint kept here (or start it), train for LIMIT, export N = 12, score it with
-# `emr card`, and refresh the records of this folder. Commit the folder afterwards.
+# One working period of the compact_v2 run (MODEL.md, "compact_v2"): resume the current run
+# from the packed checkpoint kept here (or start a new one), train for LIMIT, export N = 12,
+# score it with `emr card`, and refresh the records of this folder. Commit the folder afterwards.
 # Usage: period.sh LIMIT NAME     e.g. period.sh 100m p1
-# Environment: DATA (default /work/data/v2), RUN (/work/runs/compact_v2), CARD_TREE
-# (/work/data/card_tree), THREADS (2), INIT (weights of a fresh start).
+# The run in `current_run` (r1, r2, ...) is resumed. FRESH=1 RUN_ID=r2 starts run r2 instead,
+# from INIT's weights with a fresh optimiser and the extra `emr train` options TRAIN_ARGS, and
+# makes it the current run (its packed checkpoint replaces the last one here).
+# Environment: DATA (default /work/data/v2), RUN (/work/runs/compact_v2_<run id>), CARD_TREE
+# (/work/data/card_tree), THREADS (2), FRESH, RUN_ID, INIT, TRAIN_ARGS.
 set -euo pipefail
 cd "$(git -C "$(dirname "$0")" rev-parse --show-toplevel)"
 LIMIT=${1:?usage: period.sh LIMIT NAME}; NAME=${2:?usage: period.sh LIMIT NAME}
 DOC=docs/training/compact_v2
-DATA=${DATA:-/work/data/v2}; RUN=${RUN:-/work/runs/compact_v2}
+RUN_ID=${RUN_ID:-$(cat "$DOC/current_run")}
+DATA=${DATA:-/work/data/v2}; RUN=${RUN:-/work/runs/compact_v2_$RUN_ID}
 CARD_TREE=${CARD_TREE:-/work/data/card_tree}; THREADS=${THREADS:-2}
+LOG=$DOC/train_log_$RUN_ID.jsonl.gz
 export OMP_NUM_THREADS=$THREADS MKL_NUM_THREADS=$THREADS
 
 $DOC/data.sh "$DATA"
 [ -f "$CARD_TREE/training/image_2/000000_10.png" ] || \
   emr synth scene-flow --out "$CARD_TREE" --seed 900000 --count 50 --size 1242x375 --jobs "$(nproc)"
 
-# A fresh machine: put the packed checkpoint and the log kept here into the run folder.
-if [ ! -f "$RUN/last.pt" ] && [ -f "$DOC/last.pt" ]; then
-  mkdir -p "$RUN"
-  cp "$DOC/last.pt" "$RUN/last.pt"
-  gzip -dc "$DOC/train_log.jsonl.gz" > "$RUN/train_log.jsonl"
-fi
-if [ -f "$RUN/last.pt" ]; then
-  emr train --out "$RUN" --resume --time-limit "$LIMIT" --pack-to "$DOC/last.pt" --quiet
-else
+if [ -n "${FRESH:-}" ]; then
+  [ ! -e "$LOG" ] || { echo "period.sh: run $RUN_ID exists ($LOG); pick a new RUN_ID" >&2; exit 2; }
+  # shellcheck disable=SC2086  # TRAIN_ARGS is a list of options
   emr train --config compact --data "$DATA/merged" --split "$DATA/merged/kitti_train.txt" \
     --stage 0 --epochs 200 --batch-size 2 --iters 6 --workers 0 --seed 0 \
-    --log-every 5 --checkpoint-every 50 ${INIT:+--init "$INIT"} \
+    --log-every 5 --checkpoint-every 50 ${INIT:+--init "$INIT"} ${TRAIN_ARGS:-} \
     --time-limit "$LIMIT" --pack-to "$DOC/last.pt" --out "$RUN" --quiet
+  echo "$RUN_ID" > "$DOC/current_run"
+else
+  # A fresh machine: put the packed checkpoint and the log kept here into the run folder.
+  if [ ! -f "$RUN/last.pt" ]; then
+    mkdir -p "$RUN"
+    cp "$DOC/last.pt" "$RUN/last.pt"
+    gzip -dc "$LOG" > "$RUN/train_log.jsonl"
+  fi
+  emr train --out "$RUN" --resume --time-limit "$LIMIT" --pack-to "$DOC/last.pt" --quiet
 fi
-gzip -9nc "$RUN/train_log.jsonl" > "$DOC/train_log.jsonl.gz"
+gzip -9nc "$RUN/train_log.jsonl" > "$LOG"
 emr export --checkpoint "$RUN/final.pt" --iters 12 --size 400x120 -o "$RUN/$NAME.onnx"
 emr card --model "$RUN/$NAME.onnx" --synthetic-tree "$CARD_TREE" --json "$DOC/card_$NAME.json" \
   --markdown "$DOC/card_$NAME.md"
-emr curves docs/training/warm_start/B1_train_log.jsonl "$DOC/train_log.jsonl.gz" -o "$DOC/curves.png" \
-  --terms loss,sup_flow,sup_disp,sup_twist_t,sup_ego_t,sup_rigidity --size 800x450
+# shellcheck disable=SC2046  # the logs of every run, in order
+emr curves docs/training/warm_start/B1_train_log.jsonl $(ls "$DOC"/train_log_r*.jsonl.gz | sort -V) \
+  -o "$DOC/curves.png" --terms loss,sup_flow,sup_disp,sup_twist_t,sup_ego_t,sup_rigidity --size 800x450
