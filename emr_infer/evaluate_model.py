@@ -29,13 +29,13 @@ from __future__ import annotations
 import functools
 import os
 import shutil
-import uuid
 import warnings
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from emr_infer.atomic import partial_folder, remove_dead_partials
 from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.errors import EmrError
 from emr_infer.geometry.camera import Intrinsics
@@ -80,9 +80,10 @@ def write_submission(folder: str | os.PathLike, idx: int, prediction: Prediction
 def _staging(target: str | os.PathLike) -> Path:
     """A fresh hidden folder beside ``target`` that the predictions are written into first."""
     target = Path(target)
-    staging = target.parent / f".{target.name}.partial-{uuid.uuid4().hex[:8]}"
     try:
-        staging.mkdir(parents=True)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        remove_dead_partials(target.parent, f".{target.name}")
+        staging = partial_folder(target.parent, f".{target.name}")
     except OSError as err:
         raise EmrError(f"cannot write predictions next to {target}: {err.strerror or err}") from err
     return staging

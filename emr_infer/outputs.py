@@ -18,16 +18,22 @@ Every result also holds ``ego_motion.json`` (``T_ego`` 4x4 and its twist ``[tau,
 written last, ``emr_result.json`` (inputs, model, intrinsics, formats and file list). All maps
 are at the frames' resolution.
 
-Atomicity: files go to a hidden sibling ``.NAME.partial-XXXX`` that is renamed to ``NAME`` at
-the end, so a failed run leaves nothing. A folder is complete when its ``emr_result.json``
-lists every file of the requested groups and they exist; :func:`result_state` tells the caller
-to skip it (resume). ``emr_result.json`` also holds the run's ``inputs`` fingerprint
-(:func:`input_fingerprint`: each frame's path, size and modification time, the intrinsics and
-baseline options, the model's hash); a result of this toolkit whose fingerprint differs from
-the current run's (other frames, options or model), or that lacks a requested group, is stale and is
-replaced (``write_result(..., replace=True)``: the new folder is built beside it and swapped
-in), never kept as if it answered the new question. A hard-killed process may leave a
-``.NAME.partial-*`` folder behind; it is never read and may be deleted.
+Atomicity: a new result is built in a hidden sibling ``.NAME.partial-HOST-PID-HEX`` that is
+renamed to ``NAME`` at the end, so a failed run leaves nothing. An existing folder (an empty one
+given as ``-o``, a mount point, ``.``, a symlink to a folder, or a stale result being replaced)
+is written into, never replaced, so its mode, owner and links stay: the files are built in a
+hidden ``.emr.partial-...`` folder inside it and then moved in, ``emr_result.json`` last, and
+the files only the old result had are removed after. Work folders left by a hard-killed run are
+removed by the next write of that result on the same host (:mod:`emr_infer.atomic`), and an
+existing folder holding nothing but them counts as empty. A folder is complete when its
+``emr_result.json`` lists every file of the requested groups and they exist;
+:func:`result_state` tells the caller to skip it (resume). ``emr_result.json`` also holds the
+run's ``inputs`` fingerprint (:func:`input_fingerprint`: each frame's path, size and modification
+time, the intrinsics and baseline options, the model's hash); a result of this toolkit whose
+fingerprint differs from the current run's (other frames, options or model), or that lacks a
+requested group, is stale and is replaced (``write_result(..., replace=True)``), never kept as if
+it answered the new question. Until the new ``emr_result.json`` is in place a replaced folder
+still carries the old one, so an interrupted replacement is seen as stale again.
 """
 
 from __future__ import annotations
@@ -35,12 +41,12 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import uuid
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from emr_infer.atomic import PARTIAL, partial_folder, remove_dead_partials
 from emr_infer.errors import EmrError
 from emr_infer.geometry.se3 import se3_log
 from emr_infer.kitti.png import write_disp_png, write_flow_png
@@ -52,6 +58,8 @@ from emr_infer.visualize import (
 
 MARKER = "emr_result.json"
 EGO_MOTION = "ego_motion.json"
+#: Prefix of the work folder inside an existing result folder that is written into.
+INSIDE = ".emr"
 
 #: --format group -> the files it writes.
 FORMAT_GROUPS: dict[str, tuple[str, ...]] = {
@@ -110,11 +118,11 @@ def expected_files(formats: Sequence[str]) -> list[str]:
 
 
 def result_state(folder: Path, formats: Sequence[str]) -> str:
-    """``"absent"`` (missing or an empty folder), ``"complete"`` (a finished result with every
+    """``"absent"`` (missing, or a folder empty but for work folders), ``"complete"`` (a finished result with every
     file of ``formats``) or ``"other"`` (anything else: never written into)."""
     if not folder.exists():
         return "absent"
-    if folder.is_dir() and not any(folder.iterdir()):
+    if folder.is_dir() and all(p.name.startswith(INSIDE + PARTIAL) for p in folder.iterdir()):
         return "absent"
     try:
         listed = set(json.loads((folder / MARKER).read_text())["files"])
@@ -208,47 +216,78 @@ def check_finite(prediction: Prediction, name: str) -> None:
 def write_result(folder: str | os.PathLike, prediction: Prediction, image1: np.ndarray,
                  formats: Sequence[str] = DEFAULT_FORMATS, info: Mapping[str, object] | None = None,
                  replace: bool = False) -> Path:
-    """Write one pair's result folder atomically.
+    """Write one pair's result folder atomically (module docstring: how).
 
     Args:
-        folder: destination; must not exist or be an empty folder.
+        folder: destination; must not exist or be an empty folder (or, with ``replace``, a
+            result of this toolkit).
         prediction: the pair's outputs at the frames' resolution.
         image1: (H, W, 3) uint8 RGB frame 1 (overlay and point colours).
         formats: groups of :data:`FORMAT_GROUPS`.
         info: extra JSON-able fields for ``emr_result.json`` (frames, model, ``inputs``, ...).
         replace: the destination may hold a (stale) result of this toolkit, which the new one
-            replaces: it is moved aside only once the new folder is complete, then removed.
+            replaces once it is complete.
 
     Returns:
         The result folder.
 
     Raises:
         NonFiniteOutput: an output holds NaN or inf (nothing is written).
-        EmrError: the destination holds something else, or a write fails (nothing is left).
+        EmrError: the destination holds something else, or a write fails (nothing new is left).
     """
     dest = Path(folder)
     check_finite(prediction, str(dest))
-    stale = replace and result_record(dest) is not None
-    if result_state(dest, formats) != "absent" and not stale:
+    old = result_record(dest) if replace else None
+    if result_state(dest, formats) != "absent" and old is None:
         raise EmrError(f"output folder {dest} exists and is not empty; remove it or choose another -o")
+    if dest.is_dir():
+        return _write_into(dest, prediction, image1, formats, info or {}, old)
     try:
         dest.parent.mkdir(parents=True, exist_ok=True)
-        tmp = dest.parent / f".{dest.name}.partial-{uuid.uuid4().hex[:8]}"
-        tmp.mkdir()
+        remove_dead_partials(dest.parent, f".{dest.name}")
+        tmp = partial_folder(dest.parent, f".{dest.name}")
     except OSError as err:
         raise EmrError(f"cannot create output folder next to {dest}: {err.strerror or err}") from err
     try:
         _write_all(tmp, prediction, image1, formats, info or {})
-        if stale:
-            old = dest.parent / f".{dest.name}.stale-{uuid.uuid4().hex[:8]}"
-            os.rename(dest, old)
-            os.rename(tmp, dest)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, dest)
+        os.rename(tmp, dest)
     except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)
         if isinstance(err, OSError):
             raise EmrError(f"cannot write result {dest}: {err.strerror or err}") from err
         raise
+    return dest
+
+
+#: Every file name a result of this toolkit may hold (only these are ever removed from one).
+KNOWN_FILES = frozenset(expected_files(tuple(FORMAT_GROUPS)))
+
+
+def _write_into(dest: Path, prediction: Prediction, image1: np.ndarray, formats: Sequence[str],
+                info: Mapping[str, object], old: Mapping[str, object] | None) -> Path:
+    """Write the result into the existing folder ``dest`` (empty, or the stale result ``old``)."""
+    try:
+        remove_dead_partials(dest, INSIDE)
+        tmp = partial_folder(dest, INSIDE)
+    except OSError as err:
+        raise EmrError(f"cannot write into output folder {dest}: {err.strerror or err}") from err
+    names = expected_files(formats)  # emr_result.json last: the move that completes the result
+    moved: list[str] = []
+    try:
+        _write_all(tmp, prediction, image1, formats, info)
+        for name in names:
+            os.replace(tmp / name, dest / name)
+            moved.append(name)
+        tmp.rmdir()
+    except BaseException as err:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old is None:  # a fresh folder: take back what was moved (a stale one keeps its marker)
+            for name in moved:
+                (dest / name).unlink(missing_ok=True)
+        if isinstance(err, OSError):
+            raise EmrError(f"cannot write result {dest}: {err.strerror or err}") from err
+        raise
+    listed = {n for n in old["files"] if isinstance(n, str)} if old is not None else set()
+    for name in listed & KNOWN_FILES - set(names):
+        (dest / name).unlink(missing_ok=True)
     return dest

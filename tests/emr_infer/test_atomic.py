@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import os
 import stat
+import subprocess
+import sys
 
 import pytest
 
-from emr_infer.atomic import atomic_write_bytes, atomic_write_text
+from emr_infer.atomic import (_host, atomic_write_bytes, atomic_write_text, partial_folder,
+                               writer_is_gone)
 
 
 @pytest.fixture
@@ -40,3 +43,22 @@ def test_a_rewrite_replaces_the_content_and_leaves_no_temporary_file(tmp_path):
     atomic_write_bytes(path, b"second")
     assert path.read_bytes() == b"second"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bin"]
+
+
+def test_a_work_folder_names_its_host_and_process(tmp_path):
+    folder = partial_folder(tmp_path, ".pair")
+    head, _, tag = folder.name.partition(".partial-")
+    host, pid, hexa = tag.rsplit("-", 2)
+    assert (head, host, int(pid), len(hexa)) == (".pair", _host(), os.getpid(), 8)
+    assert not writer_is_gone(folder.name)  # this process
+
+
+def test_only_an_exited_writer_of_this_host_is_gone():
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    assert writer_is_gone(f".pair.partial-{_host()}-{child.pid}-0123abcd")
+    assert not writer_is_gone(f".pair.partial-{_host()}-{os.getppid()}-0123abcd")  # alive
+    assert not writer_is_gone(f".pair.partial-elsewhere-{child.pid}-0123abcd")  # another host
+    assert not writer_is_gone(".pair.partial-0123abcd")  # the older naming: cannot tell
+    assert not writer_is_gone(f".pair.partial-{_host()}-x-0123abcd")
+    assert not writer_is_gone("pair")

@@ -1,6 +1,9 @@
 """Result folders: stable names per --format group, atomic writes, resume state."""
 
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -8,7 +11,7 @@ import pytest
 from emr_infer.errors import EmrError
 from emr_infer.geometry.se3 import se3_exp
 from emr_infer.kitti.png import read_disp_png, read_flow_png
-from emr_infer import outputs
+from emr_infer import atomic, outputs
 from emr_infer.outputs import FORMAT_GROUPS, expected_files, parse_formats, result_state, write_result
 from emr_infer.predictor import default_intrinsics
 from emr_infer.images import load_image
@@ -76,6 +79,75 @@ def test_an_empty_folder_can_be_filled(tmp_path, prediction, frames):
     (tmp_path / "pair").mkdir()
     assert result_state(tmp_path / "pair", ("npz",)) == "absent"
     assert result_state(write_result(tmp_path / "pair", prediction, frames[0], ("npz",)), ("npz",)) == "complete"
+
+
+def test_an_existing_folder_is_written_into_not_replaced(tmp_path, prediction, frames):
+    """Same inode, mode and owner; a symlink to an empty folder stays a symlink."""
+    target = tmp_path / "target"
+    target.mkdir(mode=0o750)
+    target.chmod(0o750)
+    before = target.stat()
+    link = tmp_path / "link"
+    link.symlink_to(target, target_is_directory=True)
+    write_result(link, prediction, frames[0], ("npz",))
+    after = target.stat()
+    assert link.is_symlink() and (after.st_ino, after.st_mode, after.st_uid) == (
+        before.st_ino, before.st_mode, before.st_uid)
+    assert sorted(p.name for p in target.iterdir()) == sorted(expected_files(("npz",)))
+    assert result_state(link, ("npz",)) == "complete"
+
+
+def test_dot_as_the_output_folder_is_written_into(tmp_path, prediction, frames, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    write_result(".", prediction, frames[0], ("kitti",))
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(expected_files(("kitti",)))
+
+
+def test_a_stale_result_is_replaced_in_place_and_its_extra_files_go(tmp_path, prediction, frames):
+    dest = write_result(tmp_path / "pair", prediction, frames[0], ("npz", "png"), {"run": 1})
+    inode = dest.stat().st_ino
+    (dest / "notes.txt").write_text("mine")  # not a name of ours: kept
+    write_result(dest, prediction, frames[0], ("kitti",), {"run": 2}, replace=True)
+    assert dest.stat().st_ino == inode
+    assert sorted(p.name for p in dest.iterdir()) == sorted(expected_files(("kitti",)) + ["notes.txt"])
+    assert json.loads((dest / "emr_result.json").read_text())["run"] == 2
+
+
+def test_a_failure_writing_into_a_folder_leaves_it_empty(tmp_path, prediction, frames, monkeypatch):
+    dest = tmp_path / "pair"
+    dest.mkdir()
+
+    def fail(*args):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setitem(outputs._WRITERS, "flow.png", fail)
+    with pytest.raises(EmrError, match="No space left"):
+        write_result(dest, prediction, frames[0], ALL)
+    assert list(dest.iterdir()) == []
+
+
+def _dead_pid() -> int:
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    return child.pid
+
+
+def test_work_folders_of_exited_writers_are_removed_and_live_ones_kept(tmp_path, prediction, frames):
+    host = atomic._host()
+    dead = tmp_path / f".pair.partial-{host}-{_dead_pid()}-0123abcd"
+    live = tmp_path / f".pair.partial-{host}-{os.getppid()}-0123abcd"
+    other_host = tmp_path / f".pair.partial-elsewhere-{_dead_pid()}-0123abcd"
+    for folder in (dead, live, other_host):
+        folder.mkdir()
+        (folder / "depth1.npy").write_bytes(b"half")
+    write_result(tmp_path / "pair", prediction, frames[0], ("kitti",))
+    assert not dead.exists() and live.exists() and other_host.exists()
+    inside = tmp_path / "again"
+    inside.mkdir()
+    (inside / f".emr.partial-{host}-{_dead_pid()}-0123abcd").mkdir()
+    assert result_state(inside, ("kitti",)) == "absent"
+    write_result(inside, prediction, frames[0], ("kitti",))
+    assert sorted(p.name for p in inside.iterdir()) == sorted(expected_files(("kitti",)))
 
 
 def test_result_state_of_partial_or_foreign_folders(tmp_path, prediction, frames):
