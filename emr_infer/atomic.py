@@ -128,3 +128,14 @@ def remove_dead_partials(parent: str | os.PathLike, prefix: str) -> list[Path]:
             removed.append(path)
     return removed
 
+
+
+def publish_tree(staging: str | os.PathLike, target: str | os.PathLike) -> None:
+    """Move every file under ``staging`` to the same place under ``target`` (created as needed;
+    files of the same name are replaced), then remove ``staging``. Same file system: renames."""
+    staging, target = Path(staging), Path(target)
+    for path in sorted(p for p in staging.rglob("*") if p.is_file() or p.is_symlink()):
+        dest = target / path.relative_to(staging)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(path, dest)
+    shutil.rmtree(staging, ignore_errors=True)

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from emr_infer.atomic import partial_folder, remove_dead_partials
+from emr_infer.atomic import partial_folder, publish_tree, remove_dead_partials
 from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.errors import EmrError
 from emr_infer.geometry.camera import Intrinsics
@@ -92,12 +92,8 @@ def _staging(target: str | os.PathLike) -> Path:
 def _publish(staging: Path, target: str | os.PathLike) -> None:
     """Move every file of ``staging`` to the same place under ``target`` (only after the whole
     run succeeded, so a failure leaves no prediction file behind)."""
-    target = Path(target)
     try:
-        for path in sorted(p for p in staging.rglob("*") if p.is_file()):
-            dest = target / path.relative_to(staging)
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(path, dest)
+        publish_tree(staging, target)
     except OSError as err:
         raise EmrError(f"cannot write predictions to {target}: {err.strerror or err}") from err
 

@@ -4,7 +4,10 @@
 - ``emr synth raw --out DIR --drives D --frames F --seed S``: KITTI raw with split lists.
 - ``emr synth odometry --out DIR --sequences K --frames F --seed S``: KITTI odometry.
 
-Each refuses a non-empty ``--out`` unless ``--force`` is given, and shows a progress bar.
+Each refuses a non-empty ``--out`` unless ``--force`` is given, and shows a progress bar. The
+tree is rendered into a hidden work folder inside ``--out`` and its files are moved into place
+only when every item is written, so a failed run (a full disk, Ctrl-C) leaves ``--out`` as it
+was (and removes it when the run created it).
 ``--look kitti`` (the default) renders KITTI's rig exactly as always; ``--look varied`` draws a
 camera (KITTI, nuScenes front or dashcam intrinsics, height, pitch, roll), street and photometric
 response per pair/drive/sequence and records the draws in ``<out>/emr_synth.json``.
@@ -13,12 +16,14 @@ response per pair/drive/sequence and records the draws in ``<out>/emr_synth.json
 from __future__ import annotations
 
 import re
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 
 import click
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from emr_infer.atomic import partial_folder, publish_tree, remove_dead_partials
 from emr_infer.errors import EmrError
 from emr_infer.synth.layouts import METADATA, check_size, write_odometry_tree, write_raw_tree, write_scene_flow_tree
 from emr_infer.synth.variety import LOOKS, check_look
@@ -38,13 +43,45 @@ def prepare_out(out: Path, force: bool) -> Path:
     """Refuse an existing non-empty folder (unless ``force``) or a file; create the folder."""
     if out.exists() and not out.is_dir():
         raise EmrError(f"--out {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not force:
+    if out.is_dir() and any(not _ours(p) for p in out.iterdir()) and not force:
         raise EmrError(f"--out {out} is not empty (use --force to write into it)")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise EmrError(f"cannot create --out {out}: {err.strerror or err}") from err
     return out
+
+
+#: Prefix of the work folder a tree is rendered into, inside ``--out``.
+WORK = ".emr_synth"
+
+
+def _ours(path: Path) -> bool:
+    return path.name.startswith(WORK + ".partial-")
+
+
+def render_staged(out: Path, force: bool, description: str, render: Callable[..., object]) -> None:
+    """``render(folder, progress)`` into a work folder inside ``out``, then publish the files.
+
+    A failure leaves ``out`` with what it held before (removed if this call created it).
+    """
+    created = not out.exists()
+    prepare_out(out, force)
+    remove_dead_partials(out, WORK)
+    try:
+        staging = partial_folder(out, WORK)
+    except OSError as err:
+        raise EmrError(f"cannot write into --out {out}: {err.strerror or err}") from err
+    try:
+        _with_progress(description, lambda progress: render(staging, progress))
+        publish_tree(staging, out)
+    except BaseException as err:
+        shutil.rmtree(staging, ignore_errors=True)
+        if created:
+            shutil.rmtree(out, ignore_errors=True)
+        if isinstance(err, OSError):
+            raise EmrError(f"cannot write the tree in {out}: {err.strerror or err}") from err
+        raise
 
 
 def _at_least(name: str, value: int, low: int = 1) -> int:
@@ -111,8 +148,8 @@ def scene_flow_command(out: Path, seed: int, size_text: str, force: bool, jobs: 
     _at_least("--seed", seed, 0)
     _at_least("--jobs", jobs)
     _at_least("--count", count)
-    prepare_out(out, force)
-    _with_progress("scene-flow pairs", lambda p: write_scene_flow_tree(out, count, seed, size, p, exact, look, jobs))
+    render_staged(out, force, "scene-flow pairs",
+                  lambda root, p: write_scene_flow_tree(root, count, seed, size, p, exact, look, jobs))
     click.echo(f"wrote {count} pair(s) of {size[0]}x{size[1]} to {out}{_look_note(look, out)}")
 
 
@@ -131,8 +168,8 @@ def raw_command(out: Path, seed: int, size_text: str, force: bool, jobs: int, lo
     _at_least("--jobs", jobs)
     _at_least("--drives", drives)
     _at_least("--frames", frames, 2)
-    prepare_out(out, force)
-    _with_progress("raw frames", lambda p: write_raw_tree(out, drives, frames, seed, size, p, exact, look, jobs))
+    render_staged(out, force, "raw frames",
+                  lambda root, p: write_raw_tree(root, drives, frames, seed, size, p, exact, look, jobs))
     click.echo(f"wrote {drives} drive(s) of {frames} frames of {size[0]}x{size[1]} to {out}{_look_note(look, out)}")
 
 
@@ -148,7 +185,7 @@ def odometry_command(out: Path, seed: int, size_text: str, force: bool, jobs: in
     _at_least("--jobs", jobs)
     _at_least("--sequences", sequences)
     _at_least("--frames", frames, 2)
-    prepare_out(out, force)
-    _with_progress("odometry frames", lambda p: write_odometry_tree(out, sequences, frames, seed, size, p, look, jobs))
+    render_staged(out, force, "odometry frames",
+                  lambda root, p: write_odometry_tree(root, sequences, frames, seed, size, p, look, jobs))
     click.echo(f"wrote {sequences} sequence(s) of {frames} frames of {size[0]}x{size[1]} "
                f"to {out}{_look_note(look, out)}")

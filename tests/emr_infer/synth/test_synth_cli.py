@@ -61,6 +61,37 @@ def test_refuses_a_non_empty_folder_unless_forced(tmp_path, command):
     assert (tmp_path / "keep.txt").read_text() == "user data"
 
 
+def _fail_on_the_second_pair(monkeypatch):
+    from emr_infer.synth import layouts
+
+    real, calls = layouts.write_scene_flow_sample, []
+
+    def write(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(layouts, "write_scene_flow_sample", write)
+
+
+def test_a_failed_run_leaves_no_partial_tree_and_no_new_folder(tmp_path, monkeypatch):
+    _fail_on_the_second_pair(monkeypatch)
+    result = run("scene-flow", "--out", tmp_path / "sf", "--count", 3, *SMALL)
+    assert result.exit_code == 2 and result.stderr.startswith("emr: error: cannot write the tree")
+    assert "No space left on device" in result.stderr and len(result.stderr.splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_failed_forced_run_keeps_what_the_folder_held(tmp_path, monkeypatch):
+    assert run("scene-flow", "--out", tmp_path, "--count", 1, *SMALL).exit_code == 0
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    _fail_on_the_second_pair(monkeypatch)
+    result = run("scene-flow", "--out", tmp_path, "--count", 3, "--seed", 5, "--force", "--size", "96x32")
+    assert result.exit_code == 2 and "No space left on device" in result.stderr
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
+
+
 def test_refuses_an_out_that_is_a_file(tmp_path):
     (tmp_path / "file").write_text("x")
     assert "not a folder" in _one_error_line(run("scene-flow", "--out", tmp_path / "file", "--count", 1))
