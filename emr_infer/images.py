@@ -40,7 +40,55 @@ LIST_SUFFIXES = (".txt", ".lst", ".list")
 
 
 class ImageConversionWarning(UserWarning):
-    """An image was converted to 8-bit RGB (it was grayscale or 16-bit)."""
+    """An image was converted to 8-bit RGB (it was grayscale, 16-bit or RGBA) or turned upright
+    by its EXIF orientation."""
+
+
+#: EXIF orientation -> (what it asks, the numpy operation that turns the stored pixels upright).
+ORIENTATIONS: dict[int, tuple[str, Callable[[np.ndarray], np.ndarray]]] = {
+    2: ("mirrored horizontally", lambda a: a[:, ::-1]),
+    3: ("rotated 180 degrees", lambda a: a[::-1, ::-1]),
+    4: ("mirrored vertically", lambda a: a[::-1]),
+    5: ("mirrored horizontally and rotated 270 degrees clockwise", lambda a: np.rot90(a[:, ::-1], 1)),
+    6: ("rotated 90 degrees clockwise", lambda a: np.rot90(a, -1)),
+    7: ("mirrored horizontally and rotated 90 degrees clockwise", lambda a: np.rot90(a[:, ::-1], -1)),
+    8: ("rotated 270 degrees clockwise", lambda a: np.rot90(a, 1)),
+}
+EXIF_ORIENTATION_TAG = 0x0112
+
+
+def exif_orientation(data: bytes) -> int:
+    """The EXIF orientation (1-8) of JPEG bytes: the tag of IFD0 in the APP1 ``Exif`` segment;
+    1 (upright) when there is none or it cannot be read."""
+    if not data.startswith(b"\xff\xd8"):
+        return 1
+    pos = 2
+    while pos + 4 <= len(data) and data[pos] == 0xFF:
+        marker = data[pos + 1]
+        if marker in (0xD9, 0xDA):  # end of image, start of scan: no metadata after
+            break
+        length = int.from_bytes(data[pos + 2:pos + 4], "big")
+        if marker == 0xE1 and data[pos + 4:pos + 10] == b"Exif\x00\x00":
+            return _tiff_orientation(data[pos + 10:pos + 2 + length])
+        pos += 2 + length
+    return 1
+
+
+def _tiff_orientation(tiff: bytes) -> int:
+    """The orientation entry of the first IFD of a TIFF header block (1 if absent or bad)."""
+    order = {b"II": "little", b"MM": "big"}.get(tiff[:2])
+    if order is None or len(tiff) < 8:
+        return 1
+    ifd = int.from_bytes(tiff[4:8], order)
+    count = int.from_bytes(tiff[ifd:ifd + 2], order) if ifd + 2 <= len(tiff) else 0
+    for k in range(count):
+        entry = tiff[ifd + 2 + 12 * k:ifd + 14 + 12 * k]
+        if len(entry) < 12:
+            break
+        if int.from_bytes(entry[:2], order) == EXIF_ORIENTATION_TAG:
+            value = int.from_bytes(entry[8:10], order)
+            return value if 1 <= value <= 8 else 1
+    return 1
 
 
 def _check_not_truncated(data: bytes, name: str) -> None:
@@ -63,7 +111,8 @@ def load_image(source: str | os.PathLike | np.ndarray, name: str | None = None) 
         name: how errors and warnings refer to an array source (default ``"array"``).
 
     Returns:
-        (H, W, 3) uint8 RGB, C-contiguous.
+        (H, W, 3) uint8 RGB, C-contiguous; a JPEG with an EXIF orientation other than 1 is
+        turned upright as a viewer shows it (with an :class:`ImageConversionWarning`).
 
     Raises:
         EmrError: the file is missing, unreadable, truncated, or the array has an unusable
@@ -84,6 +133,12 @@ def load_image(source: str | os.PathLike | np.ndarray, name: str | None = None) 
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise EmrError(f"cannot read image {path}: not a readable image file")
+    orientation = exif_orientation(data)
+    if orientation in ORIENTATIONS:  # IMREAD_UNCHANGED keeps the stored pixel order
+        what, upright = ORIENTATIONS[orientation]
+        warnings.warn(f"{path}: turned upright by its EXIF orientation {orientation} ({what}); give "
+                      f"the intrinsics of the upright image", ImageConversionWarning, stacklevel=2)
+        image = upright(image)
     return to_rgb8(image, str(path), bgr=True)
 
 

@@ -31,6 +31,12 @@ BUNDLED_DIR = Path(__file__).parent / "assets" / "models"
 DEFAULT_MODEL = BUNDLED_DIR / "emr_compact_n12.onnx"
 #: Smallest frame (W, H) accepted.
 MIN_IMAGE_WH = (64, 32)
+#: Default cap on a frame's pixels (W x H): 12 megapixels, 4000x3000. The outputs are computed
+#: at the frames' resolution (the 4x4 SE3 field alone is 64 bytes a pixel): an 8000x2400 pair
+#: peaked at 6.0 GiB when the cap was set ([hardening]), about 330 bytes a pixel.
+MAX_PIXELS = 12_000_000
+#: Peak memory a pixel of a pair, for the cap's message.
+BYTES_PER_PIXEL = 330
 #: KITTI 2011_09_26 left colour camera (P_rect_02): fx = fy in pixels of its 1242-wide image.
 KITTI_FX = 721.5377
 KITTI_WIDTH = 1242
@@ -153,8 +159,10 @@ def resolve_baseline(baseline: float | None) -> float:
     return value
 
 
-def check_frames(image1: np.ndarray, image2: np.ndarray) -> tuple[int, int]:
-    """Both frames (H, W, 3) of one size, at least :data:`MIN_IMAGE_WH`; returns (W, H)."""
+def check_frames(image1: np.ndarray, image2: np.ndarray, max_pixels: int | None = MAX_PIXELS
+                 ) -> tuple[int, int]:
+    """Both frames (H, W, 3) of one size, at least :data:`MIN_IMAGE_WH` and at most
+    ``max_pixels`` pixels (None: no cap); returns (W, H)."""
     if image1.shape != image2.shape:
         raise EmrError(f"the two frames differ in size: {image1.shape[1]}x{image1.shape[0]} and "
                        f"{image2.shape[1]}x{image2.shape[0]}")
@@ -162,6 +170,11 @@ def check_frames(image1: np.ndarray, image2: np.ndarray) -> tuple[int, int]:
     if width < MIN_IMAGE_WH[0] or height < MIN_IMAGE_WH[1]:
         raise EmrError(f"frames of {width}x{height} are smaller than the minimum "
                        f"{MIN_IMAGE_WH[0]}x{MIN_IMAGE_WH[1]}")
+    if max_pixels is not None and width * height > max_pixels:
+        need = width * height * BYTES_PER_PIXEL / 2 ** 30
+        raise EmrError(f"frames of {width}x{height} are {width * height / 1e6:.1f} megapixels, above the "
+                       f"cap of {max_pixels / 1e6:g} (a pair needs about {BYTES_PER_PIXEL} bytes of "
+                       f"memory a pixel, {need:.1f} GiB here); resize them or raise --max-pixels")
     return width, height
 
 
@@ -220,13 +233,19 @@ class Predictor:
             None = CUDA when available, then CPU.
         threads: onnxruntime ``intra_op_num_threads`` (None or 0: onnxruntime's default,
             one per physical core).
+        max_pixels: the largest frame (W x H) :meth:`predict` accepts (:data:`MAX_PIXELS`;
+            None: no cap).
 
     A Predictor pickles as its model path and options (for worker processes): unpickling opens
     a new session of the same file, and refuses (EmrError) if the file changed since.
     """
 
     def __init__(self, model: str | os.PathLike | None = None, providers: Sequence[str] | None = None,
-                 threads: int | None = None):
+                 threads: int | None = None, max_pixels: int | None = MAX_PIXELS):
+        if max_pixels is not None and max_pixels < MIN_IMAGE_WH[0] * MIN_IMAGE_WH[1]:
+            raise EmrError(f"max_pixels must be at least {MIN_IMAGE_WH[0] * MIN_IMAGE_WH[1]} "
+                           f"(the smallest frame), got {max_pixels}")
+        self.max_pixels = max_pixels
         path = resolve_model_path(model)
         sha256 = file_sha256(path)
         self._options = (list(providers) if providers is not None else None, threads)
@@ -236,10 +255,11 @@ class Predictor:
     def __getstate__(self) -> dict[str, object]:
         providers, threads = self._options
         return {"path": str(self.info.path), "sha256": self.info.sha256, "providers": providers,
-                "threads": threads}
+                "threads": threads, "max_pixels": self.max_pixels}
 
     def __setstate__(self, state: dict[str, object]) -> None:
-        self.__init__(state["path"], state["providers"], state["threads"])
+        self.__init__(state["path"], state["providers"], state["threads"],
+                      state.get("max_pixels", MAX_PIXELS))
         if self.info.sha256 != state["sha256"]:
             raise EmrError(f"model {state['path']} changed since this Predictor was pickled "
                            f"(sha256 {state['sha256'][:12]}... -> {self.info.sha256[:12]}...)")
@@ -284,11 +304,11 @@ class Predictor:
 
         Raises:
             EmrError: unreadable frames, frames of different sizes, frames smaller than
-                :data:`MIN_IMAGE_WH`, or bad intrinsics or baseline.
+                :data:`MIN_IMAGE_WH` or larger than ``max_pixels``, or bad intrinsics or baseline.
         """
         first = load_image(image1, "image1")
         second = load_image(image2, "image2")
-        size_wh = check_frames(first, second)
+        size_wh = check_frames(first, second, self.max_pixels)
         K = resolve_intrinsics(intrinsics, size_wh)
         B = resolve_baseline(baseline)
         model_wh = self.model_size

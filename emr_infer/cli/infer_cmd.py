@@ -113,8 +113,16 @@ def pair_progress():
                     TimeRemainingColumn(), console=console, transient=True, disable=not console.is_terminal)
 
 
+def pixel_cap(option: int | None) -> int | None:
+    """``--max-pixels``: None (absent) = the default cap, 0 = no cap, else the cap."""
+    from emr_infer.predictor import MAX_PIXELS
+
+    return MAX_PIXELS if option is None else (option or None)
+
+
 def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camera, formats: tuple[str, ...],
-         threads: int | None, providers: list[str] | None, shard_text: str) -> tuple[int, int, list[str]]:
+         threads: int | None, providers: list[str] | None, shard_text: str,
+         max_pixels: int | None) -> tuple[int, int, list[str]]:
     """Run the pairs; returns (written, already complete, one line per pair whose outputs were
     not finite: those are reported and skipped, the others go on)."""
     from emr_infer import __version__
@@ -125,7 +133,7 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
 
     shard = Shard.parse(shard_text)
     source = open_source(inputs)
-    predictor = Predictor(model, providers=providers, threads=threads)
+    predictor = Predictor(model, providers=providers, threads=threads, max_pixels=max_pixels)
     single = isinstance(source, FileSource) and source.kind == "pair"
     total = sum(shard.selects(i) for i in range(len(source)))
     written = skipped = 0
@@ -186,9 +194,12 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
 @click.option("--providers", help="Execution providers in priority order, e.g. cuda,cpu (CPU is the fallback).")
 @click.option("--shard", "shard_text", default="0/1", show_default=True,
               help="Process shard i of N (0-based; pair k belongs to shard k mod N).")
+@click.option("--max-pixels", type=click.IntRange(min=0),
+              help="Largest frame W x H accepted (default 12000000: a pair needs about 330 bytes of "
+                   "memory a pixel); 0 = no cap.")
 def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: str | None, calib: str | None,
           baseline: float | None, format_text: str, threads: int | None, providers: str | None,
-          shard_text: str) -> None:
+          shard_text: str, max_pixels: int | None) -> None:
     """Predict depth, scene flow, optical flow, SE3 motion and rigidity for frame pairs.
 
     Inputs are two frames, a folder of frames (consecutive pairs, natural order), a text list
@@ -201,7 +212,7 @@ def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: 
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers else None
     with warnings_to_stderr():
         written, skipped, failed = _run(inputs, output, model, camera, formats, threads, provider_list,
-                                        shard_text)
+                                        shard_text, pixel_cap(max_pixels))
     click.echo(f"emr: {written} pair(s) written, {skipped} already complete, in {output}")
     if failed:
         for line in failed:

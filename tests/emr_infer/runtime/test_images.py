@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from emr_infer.errors import EmrError
-from emr_infer.images import ImageConversionWarning, Shard, load_image, open_source, to_rgb8
+from emr_infer.images import (ImageConversionWarning, Shard, exif_orientation, load_image, open_source,
+                              to_rgb8)
 
 RED_BGR = (0, 0, 255)
 
@@ -218,3 +219,50 @@ def test_an_empty_image_file_is_one_clear_error(tmp_path):
     (tmp_path / "empty.png").write_bytes(b"")
     with pytest.raises(EmrError, match="empty.png: the file is empty"):
         load_image(tmp_path / "empty.png")
+
+
+def _exif_jpeg(pixels: np.ndarray, orientation: int, order: str = "little") -> bytes:
+    """JPEG bytes of ``pixels`` (RGB) with an APP1 Exif segment holding only the orientation."""
+    ok, jpeg = cv2.imencode(".jpg", pixels[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 100])
+    assert ok
+    mark = b"II" if order == "little" else b"MM"
+    short = lambda v: v.to_bytes(2, order)  # noqa: E731
+    tiff = (mark + short(42) + (8).to_bytes(4, order) + short(1)
+            + short(0x0112) + short(3) + (1).to_bytes(4, order) + short(orientation) + b"\0\0"
+            + (0).to_bytes(4, order))
+    segment = b"Exif\0\0" + tiff
+    app1 = b"\xff\xe1" + (len(segment) + 2).to_bytes(2, "big") + segment
+    return jpeg.tobytes()[:2] + app1 + jpeg.tobytes()[2:]
+
+
+@pytest.mark.parametrize("order", ["little", "big"])
+def test_exif_orientation_is_read_in_either_byte_order(order):
+    pixels = np.zeros((8, 16, 3), np.uint8)
+    assert exif_orientation(_exif_jpeg(pixels, 6, order)) == 6
+    assert exif_orientation(cv2.imencode(".jpg", pixels)[1].tobytes()) == 1
+    assert exif_orientation(cv2.imencode(".png", pixels)[1].tobytes()) == 1
+
+
+@pytest.mark.parametrize("orientation, upright", [
+    (1, lambda a: a), (2, lambda a: a[:, ::-1]), (3, lambda a: a[::-1, ::-1]), (4, lambda a: a[::-1]),
+    (5, lambda a: a.transpose(1, 0, 2)), (6, lambda a: np.rot90(a, -1)),
+    (7, lambda a: a[::-1, ::-1].transpose(1, 0, 2)), (8, lambda a: np.rot90(a, 1))])
+def test_a_jpeg_is_turned_upright_by_its_exif_orientation(tmp_path, orientation, upright):
+    """Pixel (r, c) of the stored 40x64 image lands where a viewer shows it: 6 (the usual
+    portrait phone photo) puts the stored top-left corner at the top right."""
+    rng = np.random.default_rng(orientation)
+    pixels = rng.integers(0, 256, (40, 64, 3), dtype=np.uint8)
+    path = tmp_path / "photo.jpg"
+    path.write_bytes(_exif_jpeg(pixels, orientation))
+    plain = tmp_path / "plain.jpg"
+    plain.write_bytes(cv2.imencode(".jpg", pixels[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 100])[1].tobytes())
+    stored = load_image(plain)
+    if orientation == 1:
+        np.testing.assert_array_equal(load_image(path), stored)
+        return
+    with pytest.warns(ImageConversionWarning, match=f"EXIF orientation {orientation}"):
+        image = load_image(path)
+    np.testing.assert_array_equal(image, upright(stored))
+    if orientation == 6:
+        assert image.shape[:2] == (64, 40)
+        np.testing.assert_array_equal(image[0, -1], stored[0, 0])

@@ -169,6 +169,8 @@ def _pair_list(tmp_path, pair, name):
     (lambda t, p: [*p, "--baseline", "1e39"], "is beyond 100 m"),
     (lambda t, p: [*p, "--intrinsics", "1e20,1e20,99.5,39.5"], "focal length 1e+20 px is beyond"),
     (lambda t, p: [*p, "--threads", "100000"], "usable CPU core"),
+    (lambda t, p: [*p, "--max-pixels", "4000"], "above the cap of 0.004"),
+    (lambda t, p: [*p, "--max-pixels", "100"], "max_pixels must be at least 2048"),
 ])
 def test_bad_input_is_one_line_and_leaves_nothing(tmp_path, pair, fixture_model, case, match):
     out = tmp_path / "out"

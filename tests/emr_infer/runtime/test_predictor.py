@@ -235,6 +235,22 @@ def test_a_predictor_pickles_by_path_and_options_and_predicts_the_same(fixture_m
     np.testing.assert_array_equal(copy.predict(image, image, K).flow, predictor.predict(image, image, K).flow)
 
 
+def test_frames_above_the_pixel_cap_are_refused_before_the_model_runs(fixture_model):
+    """128x64 = 8192 pixels: over a cap of 8000, at the cap of 8192; the pickled copy keeps it."""
+    import pickle
+
+    image = np.zeros((64, 128, 3), np.uint8)
+    capped = Predictor(fixture_model, threads=1, max_pixels=8000)
+    with pytest.raises(EmrError, match=r"frames of 128x64 are 0.0 megapixels, above the cap of "
+                                       r"0.008 .*raise --max-pixels"):
+        capped.predict(image, image)
+    assert pickle.loads(pickle.dumps(capped)).max_pixels == 8000
+    assert Predictor(fixture_model, threads=1, max_pixels=8192).predict(image, image).flow.shape == (64, 128, 2)
+    assert Predictor(fixture_model, threads=1).max_pixels == 12_000_000
+    with pytest.raises(EmrError, match="max_pixels must be at least 2048"):
+        Predictor(fixture_model, threads=1, max_pixels=100)
+
+
 def test_unpickling_a_predictor_whose_model_changed_is_refused(tmp_path):
     import pickle
     import shutil
