@@ -118,8 +118,9 @@ def expected_files(formats: Sequence[str]) -> list[str]:
 
 
 def result_state(folder: Path, formats: Sequence[str]) -> str:
-    """``"absent"`` (missing, or a folder empty but for work folders), ``"complete"`` (a finished result with every
-    file of ``formats``) or ``"other"`` (anything else: never written into)."""
+    """``"absent"`` (missing, or a folder empty but for work folders), ``"complete"`` (a
+    finished result with every file of ``formats``) or ``"other"`` (anything else: never
+    written into)."""
     if not folder.exists():
         return "absent"
     if folder.is_dir() and all(p.name.startswith(INSIDE + PARTIAL) for p in folder.iterdir()):

@@ -2,13 +2,17 @@
 
 Subcommands load lazily, so ``emr --help`` and the torch-free commands never import torch
 or a model. Errors a user can cause (:class:`emr_infer.errors.EmrError`) end in one line on
-stderr and exit code 2; Ctrl-C ends in ``emr: interrupted`` and exit code 130 (128 + SIGINT).
+stderr and exit code 2; Ctrl-C ends in ``emr: interrupted`` and exit code 130 (128 + SIGINT),
+SIGTERM in ``emr: terminated`` and exit code 143 (128 + SIGTERM). Both unwind the command like
+an exception, so its work folders are removed on the way out and nothing partial is left.
 """
 
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
+import threading
 
 import click
 
@@ -31,6 +35,14 @@ SUBCOMMANDS: dict[str, str] = {
 }
 
 
+class Terminated(BaseException):
+    """SIGTERM arrived: raised in the main thread, it unwinds the command as Ctrl-C does."""
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise Terminated
+
+
 class LazyGroup(click.Group):
     """A click group whose subcommands are imported only when used."""
 
@@ -48,6 +60,8 @@ class LazyGroup(click.Group):
         return super().get_command(ctx, name)
 
     def invoke(self, ctx: click.Context):
+        main_thread = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
         try:
             return super().invoke(ctx)
         except EmrError as err:
@@ -56,6 +70,12 @@ class LazyGroup(click.Group):
         except KeyboardInterrupt:  # Ctrl-C, also while a subcommand is importing its modules
             click.echo("emr: interrupted", err=True)
             sys.exit(130)
+        except Terminated:
+            click.echo("emr: terminated", err=True)
+            sys.exit(143)
+        finally:
+            if main_thread:
+                signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
 
 @click.group(cls=LazyGroup, lazy=SUBCOMMANDS, context_settings={"help_option_names": ["-h", "--help"]})
