@@ -129,7 +129,6 @@ def remove_dead_partials(parent: str | os.PathLike, prefix: str) -> list[Path]:
     return removed
 
 
-
 def publish_tree(staging: str | os.PathLike, target: str | os.PathLike) -> None:
     """Move every file under ``staging`` to the same place under ``target`` (created as needed;
     files of the same name are replaced), then remove ``staging``. Same file system: renames."""

@@ -23,7 +23,7 @@ from pathlib import Path
 import click
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from emr_infer.atomic import partial_folder, publish_tree, remove_dead_partials
+from emr_infer.atomic import PARTIAL, partial_folder, publish_tree, remove_dead_partials
 from emr_infer.errors import EmrError
 from emr_infer.synth.layouts import METADATA, check_size, write_odometry_tree, write_raw_tree, write_scene_flow_tree
 from emr_infer.synth.variety import LOOKS, check_look
@@ -57,7 +57,8 @@ WORK = ".emr_synth"
 
 
 def _ours(path: Path) -> bool:
-    return path.name.startswith(WORK + ".partial-")
+    """A work folder of this command (an earlier run's, removed once its writer is gone)."""
+    return path.name.startswith(WORK + PARTIAL)
 
 
 def render_staged(out: Path, force: bool, description: str, render: Callable[..., object]) -> None:
