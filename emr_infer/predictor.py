@@ -32,8 +32,8 @@ DEFAULT_MODEL = BUNDLED_DIR / "emr_compact_n12.onnx"
 #: Smallest frame (W, H) accepted.
 MIN_IMAGE_WH = (64, 32)
 #: Default cap on a frame's pixels (W x H): 12 megapixels, 4000x3000. The outputs are computed
-#: at the frames' resolution (the 4x4 SE3 field alone is 64 bytes a pixel): an 8000x2400 pair
-#: peaked at 6.0 GiB when the cap was set ([hardening]), about 330 bytes a pixel.
+#: at the frames' resolution (the 4x4 SE3 field alone is 64 bytes a pixel): the [hardening]
+#: report measured an 8000x2400 pair peaking at 6.0 GiB, about 330 bytes a pixel.
 MAX_PIXELS = 12_000_000
 #: Peak memory a pixel of a pair, for the cap's message.
 BYTES_PER_PIXEL = 330
