@@ -5,9 +5,12 @@
 # Usage: period.sh LIMIT NAME     e.g. period.sh 100m p1
 # The run in `current_run` (r1, r2, ...) is resumed. FRESH=1 RUN_ID=r2 starts run r2 instead,
 # from INIT's weights with a fresh optimiser and the extra `emr train` options TRAIN_ARGS, and
-# makes it the current run (its packed checkpoint replaces the last one here).
+# makes it the current run (its packed checkpoint replaces the last one here). STAGE (0) picks
+# the new run's stage; REAL=1 adds the real frames of real_frames.py (written to DATA/real from
+# SHARED's real_sequences when missing) as monocular folders. A resumed run keeps its settings.
 # Environment: DATA (default /work/data/v2), RUN (/work/runs/compact_v2_<run id>), CARD_TREE
-# (/work/data/card_tree), THREADS (2), FRESH, RUN_ID, INIT, TRAIN_ARGS.
+# (/work/data/card_tree), THREADS (2), SHARED (../shared beside the checkout), FRESH, RUN_ID,
+# INIT, STAGE, REAL, TRAIN_ARGS.
 set -euo pipefail
 cd "$(git -C "$(dirname "$0")" rev-parse --show-toplevel)"
 LIMIT=${1:?usage: period.sh LIMIT NAME}; NAME=${2:?usage: period.sh LIMIT NAME}
@@ -24,9 +27,18 @@ $DOC/data.sh "$DATA"
 
 if [ -n "${FRESH:-}" ]; then
   [ ! -e "$LOG" ] || { echo "period.sh: run $RUN_ID exists ($LOG); pick a new RUN_ID" >&2; exit 2; }
+  REAL_ARGS=()
+  if [ -n "${REAL:-}" ]; then
+    SHARED=${SHARED:-$(pwd)/../shared}
+    [ -f "$DATA/real/intrinsics.txt" ] || \
+      python3 $DOC/real_frames.py "$SHARED/data/real_sequences" "$DATA/real" --size 400x120
+    while read -r folder camera; do
+      REAL_ARGS+=(--real-frames "$DATA/real/$folder" --real-intrinsics "$camera")
+    done < "$DATA/real/intrinsics.txt"
+  fi
   # shellcheck disable=SC2086  # TRAIN_ARGS is a list of options
   emr train --config compact --data "$DATA/merged" --split "$DATA/merged/kitti_train.txt" \
-    --stage 0 --epochs 200 --batch-size 2 --iters 6 --workers 0 --seed 0 \
+    "${REAL_ARGS[@]}" --stage "${STAGE:-0}" --epochs 200 --batch-size 2 --iters 6 --workers 0 --seed 0 \
     --log-every 5 --checkpoint-every 50 ${INIT:+--init "$INIT"} ${TRAIN_ARGS:-} \
     --time-limit "$LIMIT" --pack-to "$DOC/last.pt" --out "$RUN" --quiet
   echo "$RUN_ID" > "$DOC/current_run"
