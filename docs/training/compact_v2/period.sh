@@ -8,9 +8,11 @@
 # makes it the current run (its packed checkpoint replaces the last one here). STAGE (0) picks
 # the new run's stage; REAL=1 adds the real frames of real_frames.py (written to DATA/real from
 # SHARED's real_sequences when missing) as monocular folders. A resumed run keeps its settings.
+# ADOPT=DIR RUN_ID=gpuN takes a GPU burst's results (gpu_burst.sh's OUT) as run gpuN instead of
+# training here, and scores them.
 # Environment: DATA (default /work/data/v2), RUN (/work/runs/compact_v2_<run id>), CARD_TREE
 # (/work/data/card_tree), THREADS (2), SHARED (../shared beside the checkout), FRESH, RUN_ID,
-# INIT, STAGE, REAL, TRAIN_ARGS.
+# INIT, STAGE, REAL, TRAIN_ARGS, ADOPT.
 set -euo pipefail
 cd "$(git -C "$(dirname "$0")" rev-parse --show-toplevel)"
 LIMIT=${1:?usage: period.sh LIMIT NAME}; NAME=${2:?usage: period.sh LIMIT NAME}
@@ -25,13 +27,28 @@ $DOC/data.sh "$DATA"
 [ -f "$CARD_TREE/training/image_2/000000_10.png" ] || \
   emr synth scene-flow --out "$CARD_TREE" --seed 900000 --count 50 --size 1242x375 --jobs "$(nproc)"
 
-if [ -n "${FRESH:-}" ]; then
-  [ ! -e "$LOG" ] || { echo "period.sh: run $RUN_ID exists ($LOG); pick a new RUN_ID" >&2; exit 2; }
+# The real frames (resumed runs that use them read them from DATA/real).
+SHARED=${SHARED:-$(pwd)/../shared}
+if [ ! -f "$DATA/real/intrinsics.txt" ] && [ -d "$SHARED/data/real_sequences" ]; then
+  python3 $DOC/real_frames.py "$SHARED/data/real_sequences" "$DATA/real" --size 400x120
+fi
+
+if [ -n "${FRESH:-}${ADOPT:-}" ] && [ -e "$LOG" ]; then
+  echo "period.sh: run $RUN_ID exists ($LOG); pick a new RUN_ID" >&2; exit 2
+fi
+if [ -n "${ADOPT:-}" ]; then
+  [ -f "$ADOPT/last.pt" ] && [ -f "$ADOPT/train_log.jsonl" ] || \
+    { echo "period.sh: $ADOPT holds no last.pt and train_log.jsonl" >&2; exit 2; }
+  mkdir -p "$RUN"
+  cp "$ADOPT/train_log.jsonl" "$RUN/train_log.jsonl"
+  cp "$ADOPT/last.pt" "$RUN/final.pt"  # the packed copy: the final weights, exactly
+  cp "$ADOPT/last.pt" "$DOC/last.pt"
+  echo "$RUN_ID" > "$DOC/current_run"
+elif [ -n "${FRESH:-}" ]; then
   REAL_ARGS=()
   if [ -n "${REAL:-}" ]; then
-    SHARED=${SHARED:-$(pwd)/../shared}
     [ -f "$DATA/real/intrinsics.txt" ] || \
-      python3 $DOC/real_frames.py "$SHARED/data/real_sequences" "$DATA/real" --size 400x120
+      { echo "period.sh: REAL=1 needs $DATA/real or $SHARED/data/real_sequences" >&2; exit 2; }
     while read -r folder camera; do
       REAL_ARGS+=(--real-frames "$DATA/real/$folder" --real-intrinsics "$camera")
     done < "$DATA/real/intrinsics.txt"
