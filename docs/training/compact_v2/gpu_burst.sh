@@ -5,7 +5,7 @@
 # one new run from the weights of the packed checkpoint kept here: stage 2 with the supervised
 # mix, the real frames of gpu_pack.sh, and a one-cycle schedule whose length fits LIMIT at the
 # step time just measured. OUT receives the run's packed checkpoint (last.pt, under 16 MB) and
-# its log; period.sh ADOPT=OUT RUN_ID=gpuN makes it the current run and scores it.
+# its log; period.sh ADOPT=OUT RUN_ID=rN (the next run number) makes it the current run and scores it.
 # Usage: OUT=DIR gpu_burst.sh LIMIT       LIMIT: the main run's training time (8m)
 # The CPU check of the same command: OUT=/tmp/burst BATCH=2 WORKERS=0 gpu_burst.sh 1m
 # Environment: OUT (required), DATA (/tmp/emr_v2), RUN (/tmp/emr_gpu_run), REAL (.gpu/real;

@@ -8,8 +8,8 @@
 # makes it the current run (its packed checkpoint replaces the last one here). STAGE (0) picks
 # the new run's stage; REAL=1 adds the real frames of real_frames.py (written to DATA/real from
 # SHARED's real_sequences when missing) as monocular folders. A resumed run keeps its settings.
-# ADOPT=DIR RUN_ID=gpuN takes a GPU burst's results (gpu_burst.sh's OUT) as run gpuN instead of
-# training here, and scores them.
+# ADOPT=DIR RUN_ID=rN takes a GPU burst's results (gpu_burst.sh's OUT) as run rN instead of
+# training here, and scores them (N: the next number; the curves plot r1, r2, ... in order).
 # Environment: DATA (default /work/data/v2), RUN (/work/runs/compact_v2_<run id>), CARD_TREE
 # (/work/data/card_tree), THREADS (2), SHARED (../shared beside the checkout), FRESH, RUN_ID,
 # INIT, STAGE, REAL, TRAIN_ARGS, ADOPT.
