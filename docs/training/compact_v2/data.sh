@@ -3,6 +3,8 @@
 # card's 900000). Two `emr synth raw --exact` trees (KITTI look, seed 1000; varied look,
 # seed 2000) joined into one KITTI raw root: the KITTI-look drives are linked under the date
 # 2001_01_01 so that their names cannot collide with the varied tree's dates.
+# The real frames of real_frames.py go to DATA_DIR/real when SHARED (../shared beside the
+# checkout) holds the real sequences (the device's copy has none).
 # Usage: data.sh DATA_DIR   (skips what exists; JOBS rendering processes, default all cores:
 # the same bytes whatever JOBS is)
 set -euo pipefail
@@ -36,3 +38,7 @@ for split in ("kitti_train.txt", "kitti_valid.txt", "kitti_full.txt"):
     (merged / split).write_text("\n".join(lines) + "\n")
 print(f"{merged}: {sum(1 for _ in open(merged / 'kitti_full.txt'))} frames")
 PY
+SHARED=${SHARED:-$(cd "$(dirname "$0")/../../.." && pwd)/../shared}
+if [ ! -f "$D/real/intrinsics.txt" ] && [ -d "$SHARED/data/real_sequences" ]; then
+  python3 "$(dirname "$0")/real_frames.py" "$SHARED/data/real_sequences" "$D/real" --size 400x120
+fi

@@ -3,7 +3,7 @@
 - 000046 (frame 10 twice): the median ratio of GT to predicted disparity, i.e. the global
   depth scale the model is off by, and D1-all before and after that one scale is applied.
 - 000000: the mean flow error vector (a horizontal bias means a wrong yaw), the median flow of
-  the model, of OpenCV's DIS (medium preset) and of the GT in six image regions, and the
+  the model, of the card's DIS baseline and of the GT in six image regions, and the
   predicted ego-motion (translation, metres, and the rotation about each axis, degrees).
 
 Usage: python docs/training/compact_v2/diagnose.py MODEL.onnx [--threads 1]
@@ -20,6 +20,8 @@ import numpy as np
 
 from emr_infer.kitti import png
 from emr_infer.kitti.calib import raw_calib_for_width
+from emr_infer.metrics.sceneflow import outliers
+from emr_infer.model_card import dis_flow
 from emr_infer.predictor import Predictor
 
 SAMPLES = Path(__file__).resolve().parents[3] / "samples/kitti/scene_flow_2015/training"
@@ -28,9 +30,8 @@ COLUMNS = ((0, 400), (400, 800), (800, 1242))
 
 
 def d1_all(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> float:
-    """KITTI's D1 outlier rate, percent: error > 3 px and > 5 % of the GT."""
-    err = np.abs(pred - gt)
-    return 100.0 * float(((err > 3.0) & (err > 0.05 * gt))[valid].mean())
+    """KITTI's D1 outlier rate over ``valid``, percent."""
+    return 100.0 * float(outliers(np.abs(pred - gt), gt)[valid].mean())
 
 
 def main(argv: list[str]) -> None:
@@ -52,8 +53,7 @@ def main(argv: list[str]) -> None:
     first, second = SAMPLES / "image_2/000000_10.png", SAMPLES / "image_2/000000_11.png"
     pred = predictor.predict(first, second, intrinsics=camera, baseline=baseline)
     flow, valid = png.read_flow_png(SAMPLES / "flow_gt_unknown_type/000000_10.png")
-    grey = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in (first, second)]
-    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM).calc(grey[0], grey[1], None)
+    dis = dis_flow(first, second)
     for name, field in (("model", pred.flow), ("DIS", dis)):
         err = field - flow
         epe = float(np.linalg.norm(err, axis=2)[valid].mean())

@@ -1,17 +1,16 @@
 #!/bin/bash
 # Packs the real training frames for a GPU burst (gpu_burst.sh): the folders of real_frames.py
-# (DATA/real, written from SHARED's real_sequences when missing) as JPEGs (quality 90) under
+# (DATA/real, written by data.sh when missing) as JPEGs (quality 90) under
 # .gpu/real with the same intrinsics.txt, because ../shared does not travel and the device takes
 # at most 64 MiB of tracked files plus carried folders. Prints the total it would carry.
 # Usage: gpu_pack.sh            then:  run(command="OUT=$OUT docs/training/compact_v2/gpu_burst.sh 8m",
 #                                          carry=[".gpu"])
-# Environment: DATA (/work/data/v2), SHARED (../shared beside the checkout).
+# Environment: DATA (/work/data/v2), SHARED (data.sh's).
 set -euo pipefail
 cd "$(git -C "$(dirname "$0")" rev-parse --show-toplevel)"
 DOC=docs/training/compact_v2
-DATA=${DATA:-/work/data/v2}; SHARED=${SHARED:-$(pwd)/../shared}
-[ -f "$DATA/real/intrinsics.txt" ] || \
-  python3 $DOC/real_frames.py "$SHARED/data/real_sequences" "$DATA/real" --size 400x120
+DATA=${DATA:-/work/data/v2}
+$DOC/data.sh "$DATA"
 rm -rf .gpu/real.partial && mkdir -p .gpu/real.partial
 python3 - "$DATA/real" .gpu/real.partial <<'PY'
 import sys

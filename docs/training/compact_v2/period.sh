@@ -6,8 +6,8 @@
 # The run in `current_run` (r1, r2, ...) is resumed. FRESH=1 RUN_ID=r2 starts run r2 instead,
 # from INIT's weights with a fresh optimiser and the extra `emr train` options TRAIN_ARGS, and
 # makes it the current run (its packed checkpoint replaces the last one here). STAGE (0) picks
-# the new run's stage; REAL=1 adds the real frames of real_frames.py (written to DATA/real from
-# SHARED's real_sequences when missing) as monocular folders. A resumed run keeps its settings.
+# the new run's stage; REAL=1 adds the real frames of real_frames.py (data.sh writes them to
+# DATA/real from SHARED's real_sequences) as monocular folders. A resumed run keeps its settings.
 # ADOPT=DIR RUN_ID=rN takes a GPU burst's results (gpu_burst.sh's OUT) as run rN instead of
 # training here, and scores them (N: the next number; the curves plot r1, r2, ... in order).
 # Environment: DATA (default /work/data/v2), RUN (/work/runs/compact_v2_<run id>), CARD_TREE
@@ -27,12 +27,6 @@ $DOC/data.sh "$DATA"
 [ -f "$CARD_TREE/training/image_2/000000_10.png" ] || \
   emr synth scene-flow --out "$CARD_TREE" --seed 900000 --count 50 --size 1242x375 --jobs "$(nproc)"
 
-# The real frames (resumed runs that use them read them from DATA/real).
-SHARED=${SHARED:-$(pwd)/../shared}
-if [ ! -f "$DATA/real/intrinsics.txt" ] && [ -d "$SHARED/data/real_sequences" ]; then
-  python3 $DOC/real_frames.py "$SHARED/data/real_sequences" "$DATA/real" --size 400x120
-fi
-
 if [ -n "${FRESH:-}${ADOPT:-}" ] && [ -e "$LOG" ]; then
   echo "period.sh: run $RUN_ID exists ($LOG); pick a new RUN_ID" >&2; exit 2
 fi
@@ -48,7 +42,7 @@ elif [ -n "${FRESH:-}" ]; then
   REAL_ARGS=()
   if [ -n "${REAL:-}" ]; then
     [ -f "$DATA/real/intrinsics.txt" ] || \
-      { echo "period.sh: REAL=1 needs $DATA/real or $SHARED/data/real_sequences" >&2; exit 2; }
+      { echo "period.sh: REAL=1 needs $DATA/real or ../shared/data/real_sequences" >&2; exit 2; }
     while read -r folder camera; do
       REAL_ARGS+=(--real-frames "$DATA/real/$folder" --real-intrinsics "$camera")
     done < "$DATA/real/intrinsics.txt"
