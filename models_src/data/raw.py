@@ -19,7 +19,8 @@ The file holds t -> t+1 of the left camera only, so the augmentation depends on 
 flipped one is mirrored monocularly with its targets; in stages 1-2 every sample is augmented
 exactly as without ground truth (the self-supervised losses see the paper's augmentation) and
 keeps its targets only when the draw neither flipped nor time-swapped it (else ``has_gt`` is
-False for it). ``with_targets`` makes a
+False for it); a run with ``DataConfig.dense_targets`` keeps stage 0's rule in every stage
+(:func:`models_src.train.data.targets_stage`). ``with_targets`` makes a
 dataset without ground truth yield zero targets (``has_gt`` False), so that it can share a
 loader with one that has them.
 
@@ -186,6 +187,8 @@ class MonocularFolderDataset(_AugmentedDataset):
         augment, seed: as for :class:`KittiRawDataset`.
         baseline: the metric baseline of the depth unit (the stereo data's; KITTI's default).
         with_targets: yield zero target keys (``has_gt`` False) for a supervised run's loader.
+        camera_height: the camera's height above the road in metres, 0 = unknown (for the
+            camera-height term).
 
     Raises:
         EmrError: the folder is missing or holds fewer than two frames.
@@ -199,6 +202,7 @@ class MonocularFolderDataset(_AugmentedDataset):
         seed: int = 0,
         baseline: float = KITTI_BASELINE,
         with_targets: bool = False,
+        camera_height: float = 0.0,
     ):
         super().__init__(augment, seed, with_targets)
         folder = Path(folder)
@@ -208,6 +212,7 @@ class MonocularFolderDataset(_AugmentedDataset):
         self.frames = [(Path(p.spec.first), Path(p.spec.second), p.spec.pair_id) for p in source.pairs()]
         self.intrinsics = intrinsics
         self.baseline = baseline
+        self.camera_height = float(camera_height)
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -216,4 +221,4 @@ class MonocularFolderDataset(_AugmentedDataset):
         first, second, key = self.frames[index]
         views = {"left1": read_rgb(first), "left2": read_rgb(second), "right1": None, "right2": None}
         return self._no_targets(build_sample(views, self.intrinsics, self.baseline, self._params(index),
-                                             self.augment, key))
+                                             self.augment, key, self.camera_height))

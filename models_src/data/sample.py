@@ -11,6 +11,8 @@ Keys (C = 3, crop h x w = ``crop_wh``, uncropped H x W = ``resize_wh``):
 - ``offset``: (2,) float32 crop offset (x0, y0) in the uncropped image.
 - ``baseline``: () float32 metres; ``has_stereo``: () bool; ``key``: str naming frame t.
 - ``flipped``, ``time_swapped``: () bool, the augmentation draw (for logging and tests).
+- ``camera_height``: () float32 metres of the camera above the road, 0 = unknown (the
+  camera-height term of :mod:`models_src.losses.height` reads it).
 
 Samples of a run with supervision (:mod:`models_src.data.exact_gt`) also hold the targets,
 all on the crop of frame t's left view (zeros with ``has_gt`` False where a sample has none):
@@ -74,6 +76,7 @@ def build_sample(
     params: AugmentParams,
     cfg: AugmentConfig,
     key: str,
+    camera_height: float = 0.0,
 ) -> dict[str, object]:
     """Augment four views (``right*`` None for monocular data) and pack them as tensors.
 
@@ -83,6 +86,7 @@ def build_sample(
         baseline: stereo baseline in metres (kept for monocular data: it fixes the depth unit).
         params, cfg: the augmentation draw and sizes.
         key: name of the sample.
+        camera_height: metres above the road (0 = unknown); neither flip nor crop changes it.
     """
     sizes = {v.shape for v in views.values() if v is not None}
     if len(sizes) != 1:
@@ -100,6 +104,7 @@ def build_sample(
         has_stereo=torch.tensor(views["right1"] is not None),
         flipped=torch.tensor(params.flip),
         time_swapped=torch.tensor(params.time_swap),
+        camera_height=torch.tensor(camera_height, dtype=torch.float32),
         key=key,
     )
     return sample

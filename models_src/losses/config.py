@@ -10,6 +10,9 @@ synthetic pairs with them (:mod:`models_src.losses.supervised`), and stages 1-2 
 scaled by ``sup_mix``, for the samples that have ground truth; ``sup_mix = 0`` (the default)
 is the paper's objective.
 
+The camera-height term ``l_h`` (not in the paper) gives monocular frames of a camera at a known
+height their metric scale (:mod:`models_src.losses.height`); 0 (the default) leaves it out.
+
 Ablation switches (paper Table 1): ``emr`` (the ego photometric term L_p_ego, the motion
 consistency L_c and the mask regularisation L_m), ``mrl`` (L_m alone), ``gd`` (gradient
 detachment of depth in intermediate iterations), ``ivs`` (full-image warping).
@@ -26,7 +29,7 @@ from models_src.losses.smoothness import EDGE_BETA
 
 _WEIGHTS = ("l_st", "l_sd", "l_sf", "l_g", "l_s", "l_c", "l_m", "l_d", "l_d_smooth", "l_d_smooth_fine",
             "sup_disp", "sup_disp_ce", "sup_flow", "sup_twist_t", "sup_twist_r", "sup_rigidity",
-            "sup_ego_t", "sup_ego_r", "sup_mix")
+            "sup_ego_t", "sup_ego_r", "sup_mix", "l_h")
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,8 @@ class LossConfig:
             M_r against the static mask. sup_ego_t, sup_ego_r: T_ego's translation and rotation
             error. sup_gamma: the sequence weight gamma^(N - i) of the per-iteration terms.
         sup_mix: scale of all supervised terms in stages 1 and 2 (0 = the paper).
+        l_h: weight of the camera-height scale term of monocular frames with a known camera
+            height (:mod:`models_src.losses.height`; stages 1 and 2, both frames; 0 = the paper).
     """
 
     alpha: float = 0.15
@@ -98,6 +103,7 @@ class LossConfig:
     sup_ego_r: float = 10.0
     sup_gamma: float = 0.8
     sup_mix: float = 0.0
+    l_h: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.alpha <= 1.0:

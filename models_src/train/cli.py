@@ -149,7 +149,9 @@ def build_config(options: dict[str, Any]):
         base.data, raw_root=options["data"], split=options["split"],
         exact_gt=0 in stages or sup_mix > 0, real_ratio=options["real_ratio"],
         real_frames=tuple(options["real_frames"]), val_root=options["val_data"],
-        real_intrinsics=(intrinsics[0] if len(intrinsics) == 1 else tuple(intrinsics)) or None)
+        real_intrinsics=(intrinsics[0] if len(intrinsics) == 1 else tuple(intrinsics)) or None,
+        real_camera_heights=tuple(options["real_camera_height"]),
+        dense_targets=options["dense_targets"])
     if options["workers"] is not None:
         data = dataclasses.replace(data, workers=options["workers"])
     sizes = {field: parse_size(options[key], f"--{key}")
@@ -198,6 +200,9 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
 @click.option("--real-intrinsics", multiple=True,
               help="fx,fy,cx,cy of the --real-frames at their size: once for all, or once per "
                    "--real-frames folder, in order.")
+@click.option("--real-camera-height", multiple=True, type=click.FloatRange(min=0),
+              help="Metres of the camera above the road, once per --real-frames folder in order "
+                   "(0 = unknown), for the camera-height scale term (--loss l_h=W).")
 @click.option("--val-data", type=click.Path(), help="KITTI Scene Flow 2015 style root validated every epoch.")
 @click.option("--resize", help="WxH the frames are resized to (paper 800x240, compact 400x120).")
 @click.option("--crop", help="WxH crop the network sees, multiples of 8 (paper 640x192, compact 320x96).")
@@ -228,6 +233,9 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
               help="Set a loss weight (repeatable), e.g. sup_twist_r=0 to switch a term off.")
 @click.option("--real-ratio", type=click.FloatRange(0, 1),
               help="Fraction of each epoch drawn from --real-frames (default: by size).")
+@click.option("--dense-targets", is_flag=True,
+              help="Stages 1-2: supervised samples keep their targets (augmented as in stage 0: "
+                   "no time swap, a flip mirrors them monocularly) instead of dropping them.")
 @click.option("--batch-size", type=click.IntRange(min=1), help="Samples per step per process.")
 @click.option("--iters", type=click.IntRange(min=1), help="Refinement iterations N (default 12).")
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), help="Base learning rate (1e-4).")

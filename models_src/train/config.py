@@ -68,6 +68,12 @@ class DataConfig:
         real_ratio: the fraction of each epoch's samples drawn from ``real_frames`` (the rest
             from ``raw_root``), or None for every sample once per epoch (the parts' sizes
             decide the mix).
+        real_camera_heights: the camera's height above the road in metres for each
+            ``real_frames`` folder, in order (0 = unknown), for the camera-height term
+            ``loss.l_h``; empty = unknown for all.
+        dense_targets: supervised samples keep their targets in every stage, augmented as in
+            stage 0 (no time swap; a flip mirrors them monocularly), instead of losing them to
+            every flip or time swap in stages 1-2.
     """
 
     raw_root: str | None = None
@@ -82,6 +88,8 @@ class DataConfig:
     skip_missing: bool = False
     exact_gt: bool = False
     real_ratio: float | None = None
+    real_camera_heights: tuple[float, ...] = ()
+    dense_targets: bool = False
 
     def __post_init__(self) -> None:
         if any(c % 8 for c in self.crop_wh):
@@ -102,6 +110,13 @@ class DataConfig:
                 raise ValueError("real_ratio mixes real_frames with raw_root: give both")
         if self.exact_gt and self.raw_root is None:
             raise ValueError("exact_gt reads the ground truth of raw_root: give one")
+        if self.real_camera_heights:
+            if len(self.real_camera_heights) != len(self.real_frames):
+                raise ValueError(f"real_camera_heights needs one height per real frame folder "
+                                 f"({len(self.real_frames)}); got {self.real_camera_heights}")
+            if any(not h >= 0 for h in self.real_camera_heights):
+                raise ValueError(f"camera heights must be >= 0 metres (0 = unknown); got "
+                                 f"{self.real_camera_heights}")
 
 
     def folder_intrinsics(self) -> tuple[tuple[float, ...], ...]:

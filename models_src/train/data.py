@@ -56,9 +56,10 @@ def build_dataset(cfg: DataConfig, seed: int) -> Dataset:
         frames = cfg.split if cfg.split is not None else raw_frames(cfg.raw_root)
         parts.append(KittiRawDataset(cfg.raw_root, frames, augment, seed, cfg.skip_missing,
                                      exact=cfg.exact_gt))
-    for folder, intrinsics in zip(cfg.real_frames, cfg.folder_intrinsics()):
+    heights = cfg.real_camera_heights or (0.0,) * len(cfg.real_frames)
+    for folder, intrinsics, height in zip(cfg.real_frames, cfg.folder_intrinsics(), heights):
         parts.append(MonocularFolderDataset(folder, Intrinsics(*intrinsics), augment, seed,
-                                            with_targets=cfg.exact_gt))
+                                            with_targets=cfg.exact_gt, camera_height=height))
     if not parts:
         raise EmrError("no training data: give a raw root (--data) or --real-frames")
     return parts[0] if len(parts) == 1 else ConcatDataset(parts)
@@ -71,6 +72,12 @@ def set_epoch(dataset: Dataset, epoch: int, stage: int | None = None) -> None:
         part.set_epoch(epoch)
         if stage is not None:
             part.set_stage(stage)
+
+
+def targets_stage(cfg: DataConfig, stage: int) -> int:
+    """The stage whose augmentation rule the supervised samples follow in ``stage``: stage 0's
+    (targets kept, no time swap, flips mirrored) with ``cfg.dense_targets``, else its own."""
+    return 0 if cfg.dense_targets else stage
 
 
 def sampler_for(dataset: Dataset, cfg: DataConfig, num_replicas: int, rank: int,
@@ -88,6 +95,7 @@ def describe(dataset: Dataset, cfg: DataConfig) -> dict[str, Any]:
     return {
         "raw_root": cfg.raw_root, "split": cfg.split, "real_frames": list(cfg.real_frames),
         "exact_gt": cfg.exact_gt, "real_ratio": cfg.real_ratio,
+        "real_camera_heights": list(cfg.real_camera_heights), "dense_targets": cfg.dense_targets,
         "samples": len(dataset), "samples_per_part": [len(p) for p in parts],
         "skipped_frames": sum(getattr(p, "skipped", 0) for p in parts),
         "resize_wh": list(cfg.resize_wh), "crop_wh": list(cfg.crop_wh),

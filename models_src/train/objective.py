@@ -20,6 +20,10 @@ final (distilled) depth output and, when the depth network has one, on the raw (
 output (terms suffixed ``_raw``; in stage 2 only with ``loss.stage2_teacher``), averaged over
 frames t and t+1.
 
+With ``loss.l_h > 0``, stages 1 and 2 add ``l_h L_h`` (:mod:`models_src.losses.height`), the
+camera-height scale term of the frames t and t+1 of samples whose camera height is known
+(``camera_height`` > 0: monocular real frames); it is logged as ``height``.
+
 Gradient detachment (``loss.gd``): the model is run with ``gradient_detach`` (the refinement
 sees detached depth and iterations i < N build their flow from detached depth), and D1_bar of
 iterations i < N is built here from the detached depth, so the depth network learns only from
@@ -46,13 +50,15 @@ from models_src.losses import supervised as sup
 from models_src.losses.config import LossConfig
 from models_src.losses.emr import (IterationOutputs, LossResult, TemporalInputs, depth_loss,
                                    temporal_loss)
+from models_src.losses.height import camera_height_loss
 from models_src.losses.smoothness import mean_normalised, smoothness_first_order
 from models_src.model import EMRModel, EMROutput, IterationEstimate
 from models_src.nets.depth import DepthVolume, disparity_to_depth
 
 #: Batch keys holding tensors (everything but ``key``).
 TENSOR_KEYS = ("left1", "left2", "right1", "right2", "full_left1", "full_left2", "full_right1",
-               "full_right2", "intrinsics", "full_intrinsics", "offset", "baseline", "has_stereo")
+               "full_right2", "intrinsics", "full_intrinsics", "offset", "baseline", "has_stereo",
+               "camera_height")
 
 
 def batch_tensors(batch: Mapping[str, object]) -> dict[str, torch.Tensor]:
@@ -160,6 +166,18 @@ def _mixing(batch: Mapping[str, torch.Tensor], cfg: LossConfig) -> bool:
     return cfg.sup_mix > 0 and "has_gt" in batch
 
 
+def height_loss(depth: torch.Tensor, batch: Mapping[str, torch.Tensor], cfg: LossConfig) -> LossResult:
+    """``l_h L_h`` of frames t and t+1 batched (``depth`` (2B, h, w) metres on the crops)."""
+    value = camera_height_loss(depth, torch.cat([batch["intrinsics"]] * 2),
+                               torch.cat([batch["camera_height"]] * 2))
+    return LossResult(cfg.l_h * value, {"height": cfg.l_h * value}, {"height": value.detach()})
+
+
+def _heights(batch: Mapping[str, torch.Tensor], cfg: LossConfig) -> bool:
+    """Whether stages 1-2 add the camera-height term to this batch."""
+    return cfg.l_h > 0 and "camera_height" in batch
+
+
 def depth_smoothness(depth: torch.Tensor, image: torch.Tensor, cfg: LossConfig) -> LossResult:
     """``l_s l_sd L_s,d``: first-order edge-aware smoothness of mean-normalised 1 / depth.
 
@@ -210,6 +228,8 @@ def stage1_loss(model: EMRModel, batch: Mapping[str, torch.Tensor], cfg: LossCon
     result = stereo_depth_loss((volumes.final, *volumes.teacher), bins, batch, cfg,
                                final_is_fine=model.depth_net.distill)
     result = result.merge(depth_smoothness(depth, images, cfg))
+    if _heights(batch, cfg):
+        result = result.merge(height_loss(depth, batch, cfg))
     if _mixing(batch, cfg):
         result = result.merge(supervised_depth_loss((volumes.final, *volumes.teacher), bins,
                                                     batch, cfg, cfg.sup_mix))
@@ -248,6 +268,8 @@ def stage2_loss(model: EMRModel, batch: Mapping[str, torch.Tensor], cfg: LossCon
     result = stereo_depth_loss(volumes, bins, batch, cfg, final_is_fine=model.depth_net.distill)
     estimates = iteration_outputs(output.iterations, output.backward[0].iterations, cfg)
     result = result.merge(temporal_loss(temporal_inputs(output, batch), estimates, cfg))
+    if _heights(batch, cfg):
+        result = result.merge(height_loss(torch.cat([output.depth1, output.depth2]), batch, cfg))
     if _mixing(batch, cfg):
         result = result.merge(supervised_depth_loss(volumes, bins, batch, cfg, cfg.sup_mix))
         result = result.merge(supervised_motion_loss(output.iterations, batch, cfg, cfg.sup_mix))

@@ -45,7 +45,7 @@ from models_src.config import to_dict as model_to_dict
 from models_src.train.config import (TrainConfig, cycle_factor, learning_rate, stage_plan,
                                      step_limit, to_dict)
 from models_src.train.data import (batches_per_epoch, build_dataset, describe, make_loader,
-                                   sampler_for, set_epoch)
+                                   sampler_for, set_epoch, targets_stage)
 from models_src.train.log import LOG_NAME, JsonlLog, ProgressBar, drop_after
 from models_src.train.objective import TrainingObjective, batch_tensors
 from models_src.train.state import (Progress, TrainingCheckpoint, load_training_checkpoint,
@@ -305,7 +305,7 @@ class Trainer:
         self.progress = Progress(self.progress.step, epoch, skip)
         self.sampler.set_epoch(epoch)
         self.sampler.set_start(skip * schedule.batch_size)
-        set_epoch(self.dataset, epoch, stage)
+        set_epoch(self.dataset, epoch, targets_stage(self.config.data, stage))
         peak = learning_rate(schedule, epoch)
         limit = step_limit(schedule)
         loader = make_loader(self.dataset, self.sampler, schedule.batch_size,

@@ -39,6 +39,8 @@ for split in ("kitti_train.txt", "kitti_valid.txt", "kitti_full.txt"):
 print(f"{merged}: {sum(1 for _ in open(merged / 'kitti_full.txt'))} frames")
 PY
 SHARED=${SHARED:-$(cd "$(dirname "$0")/../../.." && pwd)/../shared}
-if [ ! -f "$D/real/intrinsics.txt" ] && [ -d "$SHARED/data/real_sequences" ]; then
+# (again when intrinsics.txt is of the older two-column form, without the camera heights)
+if { [ ! -f "$D/real/intrinsics.txt" ] || awk 'NF < 3 { found = 1 } END { exit !found }' \
+       "$D/real/intrinsics.txt"; } && [ -d "$SHARED/data/real_sequences" ]; then
   python3 "$(dirname "$0")/real_frames.py" "$SHARED/data/real_sequences" "$D/real" --size 400x120
 fi

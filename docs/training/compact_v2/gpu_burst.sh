@@ -34,8 +34,9 @@ ARGS=(--config compact --data "$DATA/merged" --split "$DATA/merged/kitti_train.t
       --epochs 1000 --batch-size "$BATCH" --iters "$ITERS" --recipe fast --lr "$LR" --sup-mix 1
       --grad-clip 1 --workers "$WORKERS" --seed 0 --init "$DOC/last.pt" --quiet)
 if [ -f "$REAL/intrinsics.txt" ]; then
-  while read -r folder camera; do
+  while read -r folder camera height; do
     ARGS+=(--real-frames "$REAL/$folder" --real-intrinsics "$camera")
+    if [ -n "$height" ]; then ARGS+=(--real-camera-height "$height"); fi
   done < "$REAL/intrinsics.txt"
 else
   echo "gpu_burst: no $REAL/intrinsics.txt: synthetic data alone" >&2

@@ -7,7 +7,9 @@
 # from INIT's weights with a fresh optimiser and the extra `emr train` options TRAIN_ARGS, and
 # makes it the current run (its packed checkpoint replaces the last one here). STAGE (0) picks
 # the new run's stage; REAL=1 adds the real frames of real_frames.py (data.sh writes them to
-# DATA/real from SHARED's real_sequences) as monocular folders. A resumed run keeps its settings.
+# DATA/real from SHARED's real_sequences) as monocular folders, with the camera heights of its
+# intrinsics.txt (--real-camera-height; the term's weight is TRAIN_ARGS' --loss l_h=W). A resumed
+# run keeps its settings.
 # ADOPT=DIR RUN_ID=rN takes a GPU burst's results (gpu_burst.sh's OUT) as run rN instead of
 # training here, and scores them (N: the next number; the curves plot r1, r2, ... in order).
 # Environment: DATA (default /work/data/v2), RUN (/work/runs/compact_v2_<run id>), CARD_TREE
@@ -43,8 +45,9 @@ elif [ -n "${FRESH:-}" ]; then
   if [ -n "${REAL:-}" ]; then
     [ -f "$DATA/real/intrinsics.txt" ] || \
       { echo "period.sh: REAL=1 needs $DATA/real or ../shared/data/real_sequences" >&2; exit 2; }
-    while read -r folder camera; do
+    while read -r folder camera height; do
       REAL_ARGS+=(--real-frames "$DATA/real/$folder" --real-intrinsics "$camera")
+      if [ -n "$height" ]; then REAL_ARGS+=(--real-camera-height "$height"); fi
     done < "$DATA/real/intrinsics.txt"
   fi
   # shellcheck disable=SC2086  # TRAIN_ARGS is a list of options

@@ -128,3 +128,10 @@ def test_stereo_and_monocular_samples_collate_in_one_batch(raw_root, mono_folder
 def test_missing_folder_raises(tmp_path):
     with pytest.raises(EmrError):
         MonocularFolderDataset(tmp_path / "nothing", Intrinsics(FX, FX, CX, CY), CFG)
+
+
+def test_a_folder_s_camera_height_rides_with_every_sample(raw_root, mono_folder):
+    mono = MonocularFolderDataset(mono_folder, Intrinsics(FX, FX, CX, CY), CFG, camera_height=1.65)
+    mixed = ConcatDataset([KittiRawDataset(raw_root, [RawFrame(DRIVE, 0)], CFG), mono])
+    batch = next(iter(DataLoader(mixed, batch_size=3)))
+    assert batch["camera_height"].tolist() == pytest.approx([0.0, 1.65, 1.65])

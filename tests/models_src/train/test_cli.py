@@ -169,6 +169,20 @@ def test_real_intrinsics_can_be_given_per_folder(raw_root):
                               "--real-intrinsics", "2,2,2,2"))
 
 
+def test_camera_heights_and_dense_targets_reach_the_data_config(raw_root):
+    left = str(raw_root / "2011_09_26" / "2011_09_26_drive_0001_sync" / "image_02" / "data")
+    config = build_config(_options("--real-frames", left, "--real-frames", left,
+                                   "--real-intrinsics", "100,100,50,40",
+                                   "--real-camera-height", "1.65", "--real-camera-height", "0",
+                                   "--dense-targets", "--loss", "l_h=0.5"))
+    assert config.data.real_camera_heights == (1.65, 0.0) and config.data.dense_targets
+    assert config.loss.l_h == 0.5
+    assert not build_config(_options("--data", str(raw_root))).data.dense_targets
+    with pytest.raises(ValueError, match="one height per real frame folder"):
+        build_config(_options("--real-frames", left, "--real-frames", left,
+                              "--real-intrinsics", "1,1,1,1", "--real-camera-height", "1.65"))
+
+
 def test_stage_0_on_a_tree_without_exact_ground_truth_fails_in_one_line(raw_root, tmp_path):
     result = _invoke("--data", str(raw_root), "--stage", "0", "--out", str(tmp_path / "r"), *TINY)
     assert result.exit_code == 2, result.output

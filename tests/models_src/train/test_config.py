@@ -71,6 +71,17 @@ def test_real_intrinsics_are_one_for_every_folder_or_one_per_folder():
     assert from_dict(json.loads(json.dumps(to_dict(config)))) == config
 
 
+def test_camera_heights_are_one_per_folder_and_not_negative():
+    data = DataConfig(real_frames=("/a", "/b"), real_intrinsics=(1.0, 2.0, 3.0, 4.0),
+                      real_camera_heights=(1.65, 0.0))
+    config = dataclasses.replace(TrainConfig(), data=data)
+    assert from_dict(json.loads(json.dumps(to_dict(config)))) == config
+    for heights in ((1.65,), (1.65, -1.0)):
+        with pytest.raises(ValueError, match="height"):
+            DataConfig(real_frames=("/a", "/b"), real_intrinsics=(1.0, 2.0, 3.0, 4.0),
+                       real_camera_heights=heights)
+
+
 def test_stage_0_epochs_do_not_shift_a_run_without_stage_0():
     schedule = ScheduleConfig(stages=(1, 2), stage0_epochs=7)
     assert stage_plan(schedule) == [(1, 0, 20), (2, 20, 30)]

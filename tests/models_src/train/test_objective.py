@@ -148,3 +148,19 @@ def test_identity_error_once_a_step_equals_once_an_iteration(batch):
     for name in shared:
         torch.testing.assert_close(shared[name], own[name], atol=0, rtol=0)
     assert identity_error(inputs, dataclasses.replace(cfg, dipe_identity=False)) is None
+
+
+@pytest.mark.parametrize("stage", [1, 2])
+def test_the_camera_height_term_joins_stages_1_and_2_for_known_heights(batch, stage):
+    model = _model()
+    known = {**batch, "camera_height": torch.full_like(batch["camera_height"], 1.65)}
+    total, terms = TrainingObjective(model, LossConfig(l_h=0.5), 2)(known, stage)
+    assert terms["height"] > 0 and torch.isfinite(terms["height"])
+    assert terms["w_height"].item() == pytest.approx(0.5 * terms["height"].item(), rel=1e-6)
+    weighted = [v for k, v in terms.items() if k.startswith("w_")]
+    assert float(sum(weighted)) == pytest.approx(total.item(), rel=1e-5)
+    # The raw stereo data's height is unknown: the term is there but is 0.
+    _, unknown = TrainingObjective(model, LossConfig(l_h=0.5), 2)(batch, stage)
+    assert float(batch["camera_height"].max()) == 0.0 and unknown["height"].item() == 0.0
+    _, off = TrainingObjective(model, LossConfig(), 2)(known, stage)
+    assert "height" not in off

@@ -13,7 +13,8 @@ from torch.utils.data import ConcatDataset, default_collate
 
 from emr_infer.synth.layouts import write_raw_tree
 from models_src.config import build_model
-from models_src.train.data import ResumableSampler, build_dataset, sampler_for
+from models_src.train.data import (ResumableSampler, build_dataset, sampler_for, set_epoch,
+                                   targets_stage)
 from models_src.train.log import LOG_NAME, read_log
 from models_src.train.objective import TrainingObjective, batch_tensors
 from models_src.train.state import load_training_checkpoint
@@ -169,3 +170,24 @@ def test_sampler_for_a_run_without_a_ratio_is_the_plain_sampler(raw_root):
     plain = ResumableSampler(dataset, 1, 0, seed=0)
     plain.set_epoch(2)
     assert list(sampler) == list(plain) and sampler.real_ratio is None
+
+
+def test_dense_targets_keep_every_supervised_sample_in_stage_2(exact_root):
+    config = _supervised(exact_root, stages=(2,), sup_mix=0.5)
+    dense = dataclasses.replace(config.data, dense_targets=True)
+    assert (targets_stage(config.data, 2), targets_stage(dense, 2)) == (2, 0)
+    dataset = build_dataset(dense, seed=0)
+
+    def draws(stage):
+        samples = []
+        for epoch in range(8):
+            set_epoch(dataset, epoch, stage)
+            samples += [dataset[i] for i in range(len(dataset))]
+        return samples
+
+    plain = draws(targets_stage(config.data, 2))
+    assert not all(bool(s["has_gt"]) for s in plain)  # 16 draws: some flip or swap
+    kept = draws(targets_stage(dense, 2))
+    assert all(bool(s["has_gt"]) for s in kept)
+    assert any(bool(s["flipped"]) for s in kept) and not any(bool(s["time_swapped"]) for s in kept)
+    assert all(not bool(s["has_stereo"]) for s in kept if bool(s["flipped"]))
