@@ -208,7 +208,7 @@ class EMRModel(nn.Module):
     def forward(self, image1: torch.Tensor, image2: torch.Tensor, intrinsics: torch.Tensor,
                 baseline: torch.Tensor, iters: int, *, train_mode: bool = False,
                 with_backward: bool = False, gradient_detach: bool = True,
-                depth_teacher: bool = True) -> EMROutput:
+                depth_teacher: bool = True, frame_width: int | None = None) -> EMROutput:
         """Estimate depth and motion of a pair.
 
         Args:
@@ -224,11 +224,14 @@ class EMRModel(nn.Module):
                 network (train mode; no effect on values).
             depth_teacher: train mode: also run the depth network's raw (teacher) path, whose
                 volumes come back in ``depth_volumes``.
+            frame_width: width of the whole resized frame the images were cropped from, which
+                fixes the disparity unit (training crops); None: the images are whole frames.
         """
         _check_inputs(image1, image2, intrinsics, baseline, iters)
         batch = image1.shape[0]
         images = torch.cat([image1, image2])
-        volumes = self.depth_net(images, train_mode=train_mode, teacher=depth_teacher)
+        volumes = self.depth_net(images, train_mode=train_mode, teacher=depth_teacher,
+                                 frame_width=frame_width)
         disparity1, disparity2 = volumes.final.disparity.split(batch)
         depth1 = disparity_to_depth(disparity1, intrinsics[:, 0], baseline)
         depth2 = disparity_to_depth(disparity2, intrinsics[:, 0], baseline)

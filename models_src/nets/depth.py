@@ -17,8 +17,10 @@ then a nearest upsampling to full resolution and the 64 -> 49 heads ``out`` (raw
 Disparity bins. SDFA defines d_k = 300 * 150^(k/48 - 1), k = 0..48 (2 to 300 px), in pixels of
 a **1280-wide** image (it trains on crops of images resized to 1280 wide). Here the bins are
 ``DepthConfig.max_disp * (max_disp / min_disp)^(k/(K-1) - 1)`` pixels at the reference width
-``disp_ref_width`` and are scaled by ``W / disp_ref_width`` to the width W of the image the
-network sees, so disparity is always in pixels of the working resolution and
+``disp_ref_width`` and are scaled by ``W / disp_ref_width`` to the width W of the **whole
+frame** at the working resolution: the image itself at inference, the uncropped resized frame
+when training on crops (``frame_width``; a crop keeps the frame's pixel size, so its bins are
+the frame's). Disparity is always in pixels of the working resolution and
 depth = fx * B / disparity with fx at that resolution.
 """
 
@@ -202,30 +204,34 @@ class DepthNet(nn.Module):
         """Disparity bins (K,) in pixels of an image ``width`` pixels wide."""
         return self.bins * (width / self.disp_ref_width)
 
-    def volume(self, logits: torch.Tensor) -> DepthVolume:
-        """Bin logits (B, K, H, W) -> :class:`DepthVolume` at the logits' width."""
+    def volume(self, logits: torch.Tensor, frame_width: int | None = None) -> DepthVolume:
+        """Bin logits (B, K, H, W) -> :class:`DepthVolume` in pixels of a frame
+        ``frame_width`` wide (None: the logits' own width, a whole frame)."""
         prob = torch.softmax(logits, dim=1)
-        bins = self.bins_at(logits.shape[3]).reshape(1, -1, 1, 1)
+        bins = self.bins_at(frame_width or logits.shape[3]).reshape(1, -1, 1, 1)
         return DepthVolume(logits, prob, (prob * bins).sum(dim=1))
 
     def forward(self, image: torch.Tensor, *, train_mode: bool = False,
-                teacher: bool = True) -> DepthVolumes:
+                teacher: bool = True, frame_width: int | None = None) -> DepthVolumes:
         """RGB (B, 3, H, W) in [0, 1] -> :class:`DepthVolumes` at (H, W).
 
         ``teacher``: in train mode also run the raw (teacher) decoder path (a second decoder
         pass) and run the distilled path on flipped features (``flip_distill``); False runs
         the distilled path alone, exactly as at inference.
+        ``frame_width``: width of the whole resized frame ``image`` was cropped from (the
+        disparity unit); None when ``image`` is the whole frame.
         """
         features = self.encoder((image - self.mean) / SDFA_STD)
         size = (image.shape[2], image.shape[3])
+        w = frame_width
         if not self.distill:
-            return DepthVolumes(self.volume(self.decoder(features, size, False)), ())
+            return DepthVolumes(self.volume(self.decoder(features, size, False), w), ())
         if not (train_mode and teacher):
-            return DepthVolumes(self.volume(self.decoder(features, size, True)), ())
-        teacher_volume = self.volume(self.decoder(features, size, False))
+            return DepthVolumes(self.volume(self.decoder(features, size, True), w), ())
+        teacher_volume = self.volume(self.decoder(features, size, False), w)
         if self.flip_distill:
             flipped = [f.flip(3) for f in features]
             fine = self.decoder(flipped, size, True).flip(3)
         else:
             fine = self.decoder(features, size, True)
-        return DepthVolumes(self.volume(fine), (teacher_volume,))
+        return DepthVolumes(self.volume(fine, w), (teacher_volume,))

@@ -167,7 +167,12 @@ def build_config(options: dict[str, Any]):
     loss = dataclasses.replace(loss, **settings)
     fields = {k: options[k] for k in ("iters", "seed", "log_every", "checkpoint_every")
               if options[k] is not None}
-    return dataclasses.replace(base, data=data, schedule=schedule, loss=loss, **fields)
+    model = base.model
+    if options["disp_ref_width"] is not None:
+        model = dataclasses.replace(model, depth=dataclasses.replace(
+            model.depth, disp_ref_width=options["disp_ref_width"]))
+    return dataclasses.replace(base, model=model, data=data, schedule=schedule, loss=loss,
+                               **fields)
 
 
 def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
@@ -252,6 +257,9 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
 @click.option("--log-every", type=click.IntRange(min=1), help="Log every N steps (1).")
 @click.option("--checkpoint-every", type=click.IntRange(min=1), help="Write last.pt every N steps (500).")
 @click.option("--init", type=click.Path(), help="Start from this checkpoint's weights (e.g. stage 1's final.pt).")
+@click.option("--disp-ref-width", type=click.IntRange(min=1),
+              help="Width in pixels at which the depth network's disparity bins run from "
+                   "min_disp to max_disp (preset: 1280); it must match an --init checkpoint's.")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="Run folder.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt (or "
                                             "a packed copy put there).")

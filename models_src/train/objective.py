@@ -71,6 +71,11 @@ def both_frames(batch: Mapping[str, torch.Tensor], name: str) -> torch.Tensor:
     return torch.cat([batch[f"{name}1"], batch[f"{name}2"]])
 
 
+def frame_width(batch: Mapping[str, torch.Tensor]) -> int:
+    """Width of the uncropped resized frames, the unit of the crops' disparity bins."""
+    return batch["full_left1"].shape[3]
+
+
 def stereo_depth_loss(volumes: tuple[DepthVolume, ...], bins: torch.Tensor,
                       batch: Mapping[str, torch.Tensor], cfg: LossConfig, *,
                       final_is_fine: bool) -> LossResult:
@@ -221,8 +226,8 @@ def temporal_inputs(output: EMROutput, batch: Mapping[str, torch.Tensor]) -> Tem
 def stage1_loss(model: EMRModel, batch: Mapping[str, torch.Tensor], cfg: LossConfig) -> LossResult:
     """Depth network alone: ``L_d + l_s l_sd L_s,d`` over frames t and t+1."""
     images = both_frames(batch, "left")
-    volumes = model.depth_net(images, train_mode=True)
-    bins = model.depth_net.bins_at(images.shape[3])
+    volumes = model.depth_net(images, train_mode=True, frame_width=frame_width(batch))
+    bins = model.depth_net.bins_at(frame_width(batch))
     fx = torch.cat([batch["intrinsics"][:, 0]] * 2)
     depth = disparity_to_depth(volumes.final.disparity, fx, torch.cat([batch["baseline"]] * 2))
     result = stereo_depth_loss((volumes.final, *volumes.teacher), bins, batch, cfg,
@@ -251,8 +256,8 @@ def stage0_loss(model: EMRModel, batch: Mapping[str, torch.Tensor], cfg: LossCon
     _require_targets(batch, "stage 0")
     output = model(batch["left1"], batch["left2"], batch["intrinsics"], batch["baseline"], iters,
                    train_mode=True, with_backward=False, gradient_detach=cfg.gd,
-                   depth_teacher=cfg.stage2_teacher)
-    bins = model.depth_net.bins_at(batch["left1"].shape[3])
+                   depth_teacher=cfg.stage2_teacher, frame_width=frame_width(batch))
+    bins = model.depth_net.bins_at(frame_width(batch))
     result = supervised_depth_loss(tuple(_batched_volumes(output)), bins, batch, cfg)
     return result.merge(supervised_motion_loss(output.iterations, batch, cfg))
 
@@ -262,9 +267,9 @@ def stage2_loss(model: EMRModel, batch: Mapping[str, torch.Tensor], cfg: LossCon
     """``L_total`` of the whole model with ``iters`` refinement iterations."""
     output = model(batch["left1"], batch["left2"], batch["intrinsics"], batch["baseline"], iters,
                    train_mode=True, with_backward=True, gradient_detach=cfg.gd,
-                   depth_teacher=cfg.stage2_teacher)
+                   depth_teacher=cfg.stage2_teacher, frame_width=frame_width(batch))
     volumes = tuple(_batched_volumes(output))
-    bins = model.depth_net.bins_at(batch["left1"].shape[3])
+    bins = model.depth_net.bins_at(frame_width(batch))
     result = stereo_depth_loss(volumes, bins, batch, cfg, final_is_fine=model.depth_net.distill)
     estimates = iteration_outputs(output.iterations, output.backward[0].iterations, cfg)
     result = result.merge(temporal_loss(temporal_inputs(output, batch), estimates, cfg))

@@ -104,6 +104,31 @@ def test_depth_net_paths(tiny_depth_net, train_mode, teachers):
         assert ((volume.disparity >= bins[0]) & (volume.disparity <= bins[-1])).all()
 
 
+def test_a_crops_bins_are_those_of_its_whole_frame(tiny_depth_net):
+    # A 48-wide crop of a 64-wide frame keeps the frame's pixels: with frame_width=64 its
+    # disparity is the crop of the frame's; without it the bins shrink by 48/64.
+    torch.manual_seed(1)
+    logits = torch.randn(1, 49, 4, 64)
+    whole = tiny_depth_net.volume(logits).disparity[..., 8:56]
+    crop = tiny_depth_net.volume(logits[..., 8:56], frame_width=64).disparity
+    torch.testing.assert_close(crop, whole, rtol=1e-6, atol=0)
+    own = tiny_depth_net.volume(logits[..., 8:56]).disparity
+    torch.testing.assert_close(own, whole * (48 / 64), rtol=1e-6, atol=0)
+    one_hot = torch.full((1, 49, 1, 48), -1e4)
+    one_hot[:, 48] = 0.0  # every pixel on the last bin: 300 px at 1280 = 15 px at 64 wide
+    assert torch.allclose(tiny_depth_net.volume(one_hot, frame_width=64).disparity,
+                          torch.full((1, 1, 48), 15.0))
+
+
+def test_frame_width_reaches_every_path(tiny_depth_net):
+    image = torch.rand(1, 3, 32, 48)
+    with torch.no_grad():
+        own = tiny_depth_net(image, train_mode=True)
+        framed = tiny_depth_net(image, train_mode=True, frame_width=64)
+    for a, b in zip((own.final, *own.teacher), (framed.final, *framed.teacher), strict=True):
+        torch.testing.assert_close(b.disparity, a.disparity * (64 / 48), rtol=1e-5, atol=0)
+
+
 def test_train_mode_without_teacher_runs_the_inference_path_alone(tiny_depth_net):
     image = torch.rand(2, 3, 32, 64)
     with torch.no_grad():

@@ -14,7 +14,10 @@ gradients by up to ~2 %; in float64 two forms of the same maths agree to ~1e-11)
     python tests/models_src/train/step_record.py --tree OLD_CHECKOUT --dtype float64 \
         --out tests/models_src/train/golden/step_golden_v1.npz
 
-and ``test_step_equivalence.py`` compares today's step with it. Run with ``--tree`` it imports
+and ``test_step_equivalence.py`` compares today's step with it. That commit scaled the
+disparity bins to the crop's width (64 px); today's step scales them to the uncropped frame's
+(80 px), so the test records today's step with ``disp_ref_width`` 1280 * 80 / 64 = 1600
+(:data:`SAME_BINS_REF_WIDTH`), which gives the crops exactly the golden step's bins. Run with ``--tree`` it imports
 the training code of that checkout (only the API both have: ``build_model``, ``LossConfig``,
 ``TrainingObjective``, the tests' ``tiny_model``).
 """
@@ -33,6 +36,9 @@ FULL_WH = (80, 72)
 OFFSETS = ((8.0, 4.0), (0.0, 8.0))
 ITERS = 3
 SEED = 0
+#: The tiny model's ``disp_ref_width`` that gives the golden step's crop-width bins (64 px at
+#: 1280) when the bins follow the 80-px uncropped frame.
+SAME_BINS_REF_WIDTH = 1280 * FULL_WH[0] // CROP_WH[0]
 
 
 def _smooth_images(generator, count: int, height: int, width: int):
@@ -96,8 +102,9 @@ def step_record(objective, batch: dict, stage: int) -> dict[str, np.ndarray]:
     return record
 
 
-def build_objective(loss_overrides: dict | None = None):
-    """The tiny test model (seed 0) with the paper's loss defaults, N = ``ITERS``."""
+def build_objective(loss_overrides: dict | None = None, disp_ref_width: int | None = None):
+    """The tiny test model (seed 0) with the paper's loss defaults, N = ``ITERS``
+    (``disp_ref_width``: the depth bins' reference width, None = the tiny model's)."""
     import dataclasses
 
     import torch
@@ -107,13 +114,18 @@ def build_objective(loss_overrides: dict | None = None):
     from models_src.train.objective import TrainingObjective
     from tests.models_src.train.helpers import tiny_model
 
+    config = tiny_model()
+    if disp_ref_width is not None:
+        config = dataclasses.replace(
+            config, depth=dataclasses.replace(config.depth, disp_ref_width=disp_ref_width))
     torch.manual_seed(SEED)
-    model = build_model(tiny_model()).train()
+    model = build_model(config).train()
     loss = dataclasses.replace(LossConfig(), **(loss_overrides or {}))
     return TrainingObjective(model, loss, ITERS)
 
 
-def record_both_stages(dtype_name: str = "float32") -> dict[str, np.ndarray]:
+def record_both_stages(dtype_name: str = "float32",
+                       disp_ref_width: int | None = None) -> dict[str, np.ndarray]:
     """``stage<k>/...`` records of stage 1 and stage 2 on :func:`fixed_batch`.
 
     ``dtype_name="float64"`` runs model and batch in double precision: two implementations of
@@ -126,7 +138,7 @@ def record_both_stages(dtype_name: str = "float32") -> dict[str, np.ndarray]:
     batch = {k: v.to(dtype) if v.is_floating_point() else v for k, v in fixed_batch().items()}
     out = {}
     for stage in (1, 2):
-        objective = build_objective()
+        objective = build_objective(disp_ref_width=disp_ref_width)
         objective.to(dtype)
         out.update({f"stage{stage}/{k}": v for k, v in step_record(objective, batch, stage).items()})
     return out

@@ -183,6 +183,12 @@ def test_camera_heights_and_dense_targets_reach_the_data_config(raw_root):
                               "--real-intrinsics", "1,1,1,1", "--real-camera-height", "1.65"))
 
 
+def test_disp_ref_width_reaches_the_model_config(raw_root):
+    config = build_config(_options("--data", str(raw_root), "--disp-ref-width", "1600"))
+    assert config.model.depth.disp_ref_width == 1600
+    assert build_config(_options("--data", str(raw_root))).model.depth.disp_ref_width == 1280
+
+
 def test_stage_0_on_a_tree_without_exact_ground_truth_fails_in_one_line(raw_root, tmp_path):
     result = _invoke("--data", str(raw_root), "--stage", "0", "--out", str(tmp_path / "r"), *TINY)
     assert result.exit_code == 2, result.output

@@ -113,6 +113,25 @@ def test_stage_0_learns_the_ground_truth_of_a_fixed_batch(exact_root):
         assert history[-1][name] < history[0][name], name
 
 
+@pytest.mark.parametrize("stage", [0, 1, 2])
+def test_every_stage_gives_the_crops_the_bins_of_the_uncropped_frame(exact_root, stage):
+    # The 64-wide crops of 80-wide frames: the disparity unit is the frame's, as at inference
+    # on the whole 80-wide frame (a crop's own width would make it 64/80 of that).
+    config = _supervised(exact_root)
+    batch = batch_tensors(default_collate([build_dataset(config.data, seed=0)[0]]))
+    assert (batch["left1"].shape[3], batch["full_left1"].shape[3]) == (64, 80)
+    torch.manual_seed(0)
+    model = build_model(tiny_model()).train()
+    seen: dict[str, list[int | None]] = {"forward": [], "bins_at": []}
+    forward, bins_at = model.depth_net.forward, model.depth_net.bins_at
+    model.depth_net.forward = lambda *a, **kw: (seen["forward"].append(kw.get("frame_width")),
+                                                forward(*a, **kw))[1]
+    model.depth_net.bins_at = lambda width: (seen["bins_at"].append(width), bins_at(width))[1]
+    TrainingObjective(model, config.loss, 2)(batch, stage)
+    assert seen["forward"] and set(seen["forward"]) == {80}
+    assert seen["bins_at"] and set(seen["bins_at"]) == {80}
+
+
 def test_stage_0_on_a_batch_without_targets_is_an_error(raw_root):
     config = tiny_config(raw_root)
     batch = batch_tensors(default_collate([build_dataset(config.data, seed=0)[0]]))

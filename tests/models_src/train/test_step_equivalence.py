@@ -5,6 +5,10 @@ holds every loss term and a fingerprint of every gradient of one stage-1 and one
 of the commit before the speed-ups, in float64. Today's step on the same batch and seed must
 give the same terms and gradients; in float64 rounding is ~1e-11, so a change of what is
 computed (a dropped term, a detached path, a different mask) cannot hide under the tolerance.
+
+The golden step gave a crop the bins of the crop's own width; today's gives it those of the
+uncropped frame, so today's step runs with the reference width that makes the two bins equal
+(``SAME_BINS_REF_WIDTH``), and a test checks that the plain tiny model's bins differ.
 """
 
 from __future__ import annotations
@@ -13,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.models_src.train.step_record import load_record, record_both_stages
+from tests.models_src.train.step_record import (SAME_BINS_REF_WIDTH, load_record,
+                                                record_both_stages)
 
 GOLDEN = Path(__file__).parent / "golden" / "step_golden_v1.npz"
 #: Relative tolerance of terms and gradients; gradients at most 1e-5 of the stage's largest
@@ -25,7 +30,7 @@ FLOOR = 1e-5
 
 @pytest.fixture(scope="module")
 def records():
-    return load_record(GOLDEN), record_both_stages("float64")
+    return load_record(GOLDEN), record_both_stages("float64", SAME_BINS_REF_WIDTH)
 
 
 def _scale(golden: dict[str, float], key: str) -> float:
@@ -49,3 +54,12 @@ def test_every_term_and_gradient_equals_the_paper_form_step(records, stage):
     errors = {k: abs(today[k] - golden[k]) / max(_scale(golden, k), 1e-30) for k in keys}
     worst = max(errors, key=errors.get)
     assert errors[worst] <= RTOL, f"{worst}: {today[worst]!r} vs golden {golden[worst]!r}"
+
+
+def test_the_golden_steps_bins_differ_from_the_frame_width_bins(records):
+    # The tiny model's own reference width (1280) gives the crops the 80-px frame's bins,
+    # 80/64 of the golden step's: its stage-1 photometric term is not the golden one.
+    golden, _ = records
+    own = record_both_stages("float64")
+    assert SAME_BINS_REF_WIDTH == 1600
+    assert abs(own["stage1/total"] - golden["stage1/total"]) > 1e-6 * abs(golden["stage1/total"])
