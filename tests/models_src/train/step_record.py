@@ -17,9 +17,9 @@ gradients by up to ~2 %; in float64 two forms of the same maths agree to ~1e-11)
 and ``test_step_equivalence.py`` compares today's step with it. That commit scaled the
 disparity bins to the crop's width (64 px); today's step scales them to the uncropped frame's
 (80 px), so the test records today's step with ``disp_ref_width`` 1280 * 80 / 64 = 1600
-(:data:`SAME_BINS_REF_WIDTH`), which gives the crops exactly the golden step's bins. Run with ``--tree`` it imports
-the training code of that checkout (only the API both have: ``build_model``, ``LossConfig``,
-``TrainingObjective``, the tests' ``tiny_model``).
+(:data:`SAME_BINS_REF_WIDTH`), which gives the crops exactly the golden step's bins. Run with
+``--tree`` it imports the training code of that checkout (only the API both have:
+``build_model``, ``LossConfig``, ``TrainingObjective``, the tests' ``tiny_model``).
 """
 
 from __future__ import annotations

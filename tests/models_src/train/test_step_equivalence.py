@@ -17,8 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.models_src.train.step_record import (SAME_BINS_REF_WIDTH, load_record,
-                                                record_both_stages)
+from tests.models_src.train.step_record import (SAME_BINS_REF_WIDTH, build_objective,
+                                                fixed_batch, load_record, record_both_stages,
+                                                step_record)
 
 GOLDEN = Path(__file__).parent / "golden" / "step_golden_v1.npz"
 #: Relative tolerance of terms and gradients; gradients at most 1e-5 of the stage's largest
@@ -60,6 +61,7 @@ def test_the_golden_steps_bins_differ_from_the_frame_width_bins(records):
     # The tiny model's own reference width (1280) gives the crops the 80-px frame's bins,
     # 80/64 of the golden step's: its stage-1 photometric term is not the golden one.
     golden, _ = records
-    own = record_both_stages("float64")
+    batch = {k: v.double() if v.is_floating_point() else v for k, v in fixed_batch().items()}
+    own = step_record(build_objective().double(), batch, 1)["total"]
     assert SAME_BINS_REF_WIDTH == 1600
-    assert abs(own["stage1/total"] - golden["stage1/total"]) > 1e-6 * abs(golden["stage1/total"])
+    assert abs(own - golden["stage1/total"]) > 1e-6 * abs(golden["stage1/total"])
