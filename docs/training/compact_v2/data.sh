@@ -1,8 +1,10 @@
 #!/bin/bash
 # The training data of the compact_v2 run, regenerated from fixed seeds (disjoint from the
-# card's 900000). Two `emr synth raw --exact` trees (KITTI look, seed 1000; varied look,
-# seed 2000) joined into one KITTI raw root: the KITTI-look drives are linked under the date
-# 2001_01_01 so that their names cannot collide with the varied tree's dates.
+# card's 900000). `emr synth raw --exact` trees joined into KITTI raw roots, each tree's drives
+# linked under dates of its own year so that their names cannot collide:
+# - merged (periods 1-5): KITTI look, seed 1000 (year 2001); varied look, seed 2000 (2000);
+# - merged2 (period 6 on): those two and as many again, KITTI look seed 3000 (2002) and varied
+#   look seed 4000 (2003).
 # The real frames of real_frames.py go to DATA_DIR/real when SHARED (../shared beside the
 # checkout) holds the real sequences (the device's copy has none).
 # Usage: data.sh DATA_DIR   (skips what exists; JOBS rendering processes, default all cores:
@@ -13,30 +15,35 @@ JOBS=${JOBS:-$(nproc)}
 mkdir -p "$D"
 [ -f "$D/kitti/kitti_full.txt" ] || emr synth raw --out "$D/kitti" --seed 1000 --size 400x120 --drives 30 --frames 20 --exact --jobs "$JOBS"
 [ -f "$D/varied/kitti_full.txt" ] || emr synth raw --out "$D/varied" --seed 2000 --size 400x120 --drives 40 --frames 20 --exact --look varied --jobs "$JOBS"
+[ -f "$D/kitti2/kitti_full.txt" ] || emr synth raw --out "$D/kitti2" --seed 3000 --size 400x120 --drives 30 --frames 20 --exact --jobs "$JOBS"
+[ -f "$D/varied2/kitti_full.txt" ] || emr synth raw --out "$D/varied2" --seed 4000 --size 400x120 --drives 40 --frames 20 --exact --look varied --jobs "$JOBS"
 python3 - "$D" <<'PY'
 import sys
 from pathlib import Path
 root = Path(sys.argv[1])
-merged = root / "merged"
-merged.mkdir(exist_ok=True)
-for split in ("kitti_train.txt", "kitti_valid.txt", "kitti_full.txt"):
-    lines = []
-    for tree, rename in (("kitti", "2001_01_01"), ("varied", None)):
-        for line in (root / tree / split).read_text().splitlines():
-            drive, frame = line.split()
-            old_date = drive[:10]
-            date = rename or old_date
-            new_drive = date + drive[10:]
-            (merged / date).mkdir(exist_ok=True)
-            calib = merged / date / "calib_cam_to_cam.txt"
-            if not calib.exists():
-                calib.symlink_to((root / tree / old_date / "calib_cam_to_cam.txt").resolve())
-            link = merged / date / new_drive
-            if not link.exists():
-                link.symlink_to((root / tree / old_date / drive).resolve())
-            lines.append(f"{new_drive} {frame}")
-    (merged / split).write_text("\n".join(lines) + "\n")
-print(f"{merged}: {sum(1 for _ in open(merged / 'kitti_full.txt'))} frames")
+ROOTS = {"merged": (("kitti", "2001"), ("varied", "2000")),
+         "merged2": (("kitti", "2001"), ("varied", "2000"), ("kitti2", "2002"), ("varied2", "2003"))}
+for name, trees in ROOTS.items():
+    merged = root / name
+    merged.mkdir(exist_ok=True)
+    for split in ("kitti_train.txt", "kitti_valid.txt", "kitti_full.txt"):
+        lines = []
+        for tree, year in trees:
+            for line in (root / tree / split).read_text().splitlines():
+                drive, frame = line.split()
+                old_date = drive[:10]
+                date = year + old_date[4:]
+                new_drive = date + drive[10:]
+                (merged / date).mkdir(exist_ok=True)
+                calib = merged / date / "calib_cam_to_cam.txt"
+                if not calib.exists():
+                    calib.symlink_to((root / tree / old_date / "calib_cam_to_cam.txt").resolve())
+                link = merged / date / new_drive
+                if not link.exists():
+                    link.symlink_to((root / tree / old_date / drive).resolve())
+                lines.append(f"{new_drive} {frame}")
+        (merged / split).write_text("\n".join(lines) + "\n")
+    print(f"{merged}: {sum(1 for _ in open(merged / 'kitti_full.txt'))} frames")
 PY
 SHARED=${SHARED:-$(cd "$(dirname "$0")/../../.." && pwd)/../shared}
 # (again when intrinsics.txt is of the older two-column form, without the camera heights)

@@ -8,13 +8,14 @@
 # makes it the current run (its packed checkpoint replaces the last one here). STAGE (0) picks
 # the new run's stage; REAL=1 adds the real frames of real_frames.py (data.sh writes them to
 # DATA/real from SHARED's real_sequences) as monocular folders, with the camera heights of its
-# intrinsics.txt (--real-camera-height; the term's weight is TRAIN_ARGS' --loss l_h=W). A resumed
-# run keeps its settings.
+# intrinsics.txt (--real-camera-height; the term's weight is TRAIN_ARGS' --loss l_h=W). TREE
+# (merged) picks the synthetic root of data.sh a new run trains on (merged2: twice the drives).
+# A resumed run keeps its settings.
 # ADOPT=DIR RUN_ID=rN takes a GPU burst's results (gpu_burst.sh's OUT) as run rN instead of
 # training here, and scores them (N: the next number; the curves plot r1, r2, ... in order).
 # Environment: DATA (default /work/data/v2), RUN (/work/runs/compact_v2_<run id>), CARD_TREE
 # (/work/data/card_tree), THREADS (2), SHARED (../shared beside the checkout), FRESH, RUN_ID,
-# INIT, STAGE, REAL, TRAIN_ARGS, ADOPT.
+# INIT, STAGE, REAL, TREE, TRAIN_ARGS, ADOPT.
 set -euo pipefail
 cd "$(git -C "$(dirname "$0")" rev-parse --show-toplevel)"
 LIMIT=${1:?usage: period.sh LIMIT NAME}; NAME=${2:?usage: period.sh LIMIT NAME}
@@ -50,8 +51,9 @@ elif [ -n "${FRESH:-}" ]; then
       if [ -n "$height" ]; then REAL_ARGS+=(--real-camera-height "$height"); fi
     done < "$DATA/real/intrinsics.txt"
   fi
+  TREE=${TREE:-merged}
   # shellcheck disable=SC2086  # TRAIN_ARGS is a list of options
-  emr train --config compact --data "$DATA/merged" --split "$DATA/merged/kitti_train.txt" \
+  emr train --config compact --data "$DATA/$TREE" --split "$DATA/$TREE/kitti_train.txt" \
     "${REAL_ARGS[@]}" --stage "${STAGE:-0}" --epochs 200 --batch-size 2 --iters 6 --workers 0 --seed 0 \
     --log-every 5 --checkpoint-every 50 ${INIT:+--init "$INIT"} ${TRAIN_ARGS:-} \
     --time-limit "$LIMIT" --pack-to "$DOC/last.pt" --out "$RUN" --quiet
