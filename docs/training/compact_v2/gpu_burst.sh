@@ -3,19 +3,22 @@
 # source checkout with no install (PYTHONPATH and the machine's own torch, no network), generate
 # the synthetic training data on the machine's CPU cores (data.sh), time a few steps, then train
 # one new run from the weights of the packed checkpoint kept here: stage 2 with the supervised
-# mix, the real frames of gpu_pack.sh, and a one-cycle schedule whose length fits LIMIT at the
-# step time just measured. OUT receives the run's packed checkpoint (last.pt, under 16 MB) and
+# mix and its dense targets, the camera-height term, the checkpoint's disparity-bin width, the
+# real frames of gpu_pack.sh, and a one-cycle schedule whose length fits LIMIT at the step time
+# just measured. OUT receives the run's packed checkpoint (last.pt, under 16 MB) and
 # its log; period.sh ADOPT=OUT RUN_ID=rN (the next run number) makes it the current run and scores it.
 # Usage: OUT=DIR gpu_burst.sh LIMIT       LIMIT: the main run's training time (8m)
 # The CPU check of the same command: OUT=/tmp/burst BATCH=2 WORKERS=0 gpu_burst.sh 1m
-# Environment: OUT (required), DATA (/tmp/emr_v2), RUN (/tmp/emr_gpu_run), REAL (.gpu/real;
+# Environment: OUT (required), DATA (/tmp/emr_v2), TREE (merged2: data.sh's root of 140 drives),
+#   RUN (/tmp/emr_gpu_run), REAL (.gpu/real;
 #   a missing folder trains on synthetic data alone), BATCH (8), ITERS (6), LR (2e-4),
 #   WORKERS (half the cores), PROBE (steps timed before the run, 12), TRAIN_ARGS.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."  # the checkout's root (the device's copy may have no .git)
 LIMIT=${1:?usage: OUT=DIR gpu_burst.sh LIMIT}; OUT=${OUT:?set OUT to the folder that comes back}
 DOC=docs/training/compact_v2
-DATA=${DATA:-/tmp/emr_v2}; RUN=${RUN:-/tmp/emr_gpu_run}; REAL=${REAL:-.gpu/real}
+DATA=${DATA:-/tmp/emr_v2}; TREE=${TREE:-merged2}; RUN=${RUN:-/tmp/emr_gpu_run}
+REAL=${REAL:-.gpu/real}
 BATCH=${BATCH:-8}; ITERS=${ITERS:-6}; LR=${LR:-2e-4}; PROBE=${PROBE:-12}
 WORKERS=${WORKERS:-$(( $(nproc) / 2 ))}
 export PYTHONPATH="$(pwd)${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1
@@ -30,8 +33,11 @@ start=$SECONDS
 JOBS=$(nproc) $DOC/data.sh "$DATA"
 echo "gpu_burst: data ready in $((SECONDS - start)) s"
 
-ARGS=(--config compact --data "$DATA/merged" --split "$DATA/merged/kitti_train.txt" --stage 2
+WIDTH=$(python3 -c "import sys; from export.checkpoint import load_checkpoint; \
+print(load_checkpoint(sys.argv[1])[1].depth.disp_ref_width)" "$DOC/last.pt")
+ARGS=(--config compact --data "$DATA/$TREE" --split "$DATA/$TREE/kitti_train.txt" --stage 2
       --epochs 1000 --batch-size "$BATCH" --iters "$ITERS" --recipe fast --lr "$LR" --sup-mix 1
+      --dense-targets --loss l_h=0.5 --disp-ref-width "$WIDTH"
       --grad-clip 1 --workers "$WORKERS" --seed 0 --init "$DOC/last.pt" --quiet)
 if [ -f "$REAL/intrinsics.txt" ]; then
   while read -r folder camera height; do
