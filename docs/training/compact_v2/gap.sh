@@ -15,8 +15,7 @@ SEEN=${2:?usage: gap.sh CHECKPOINT SEEN_TREE UNSEEN_TREE}
 UNSEEN=${3:?usage: gap.sh CHECKPOINT SEEN_TREE UNSEEN_TREE}
 OUT=${OUT:-/work/runs/gap}; THREADS=${THREADS:-2}; STEPS=${STEPS:-20}
 export OMP_NUM_THREADS=$THREADS MKL_NUM_THREADS=$THREADS
-WIDTH=$(python3 -c "import sys; from export.checkpoint import load_checkpoint; \
-print(load_checkpoint(sys.argv[1])[1].depth.disp_ref_width)" "$CKPT")
+WIDTH=$(python3 "$(dirname "$0")/ckpt_width.py" "$CKPT")
 for tree in "$SEEN" "$UNSEEN"; do
   run=$OUT/$(basename "$tree")
   rm -rf "$run"

@@ -33,8 +33,7 @@ start=$SECONDS
 JOBS=$(nproc) $DOC/data.sh "$DATA"
 echo "gpu_burst: data ready in $((SECONDS - start)) s"
 
-WIDTH=$(python3 -c "import sys; from export.checkpoint import load_checkpoint; \
-print(load_checkpoint(sys.argv[1])[1].depth.disp_ref_width)" "$DOC/last.pt")
+WIDTH=$(python3 "$DOC/ckpt_width.py" "$DOC/last.pt")
 ARGS=(--config compact --data "$DATA/$TREE" --split "$DATA/$TREE/kitti_train.txt" --stage 2
       --epochs 1000 --batch-size "$BATCH" --iters "$ITERS" --recipe fast --lr "$LR" --sup-mix 1
       --dense-targets --loss l_h=0.5 --disp-ref-width "$WIDTH"
