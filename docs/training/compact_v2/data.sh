@@ -4,7 +4,9 @@
 # linked under dates of its own year so that their names cannot collide:
 # - merged (periods 1-5): KITTI look, seed 1000 (year 2001); varied look, seed 2000 (2000);
 # - merged2 (period 6 on): those two and as many again, KITTI look seed 3000 (2002) and varied
-#   look seed 4000 (2003).
+#   look seed 4000 (2003);
+# - merged3 (period 7 on): those four and as many again, KITTI look seed 5000 (2004) and varied
+#   look seed 6000 (2005).
 # The real frames of real_frames.py go to DATA_DIR/real when SHARED (../shared beside the
 # checkout) holds the real sequences (the device's copy has none).
 # Usage: data.sh DATA_DIR   (skips what exists; JOBS rendering processes, default all cores:
@@ -17,12 +19,16 @@ mkdir -p "$D"
 [ -f "$D/varied/kitti_full.txt" ] || emr synth raw --out "$D/varied" --seed 2000 --size 400x120 --drives 40 --frames 20 --exact --look varied --jobs "$JOBS"
 [ -f "$D/kitti2/kitti_full.txt" ] || emr synth raw --out "$D/kitti2" --seed 3000 --size 400x120 --drives 30 --frames 20 --exact --jobs "$JOBS"
 [ -f "$D/varied2/kitti_full.txt" ] || emr synth raw --out "$D/varied2" --seed 4000 --size 400x120 --drives 40 --frames 20 --exact --look varied --jobs "$JOBS"
+[ -f "$D/kitti3/kitti_full.txt" ] || emr synth raw --out "$D/kitti3" --seed 5000 --size 400x120 --drives 30 --frames 20 --exact --jobs "$JOBS"
+[ -f "$D/varied3/kitti_full.txt" ] || emr synth raw --out "$D/varied3" --seed 6000 --size 400x120 --drives 40 --frames 20 --exact --look varied --jobs "$JOBS"
 python3 - "$D" <<'PY'
 import sys
 from pathlib import Path
 root = Path(sys.argv[1])
 ROOTS = {"merged": (("kitti", "2001"), ("varied", "2000")),
-         "merged2": (("kitti", "2001"), ("varied", "2000"), ("kitti2", "2002"), ("varied2", "2003"))}
+         "merged2": (("kitti", "2001"), ("varied", "2000"), ("kitti2", "2002"), ("varied2", "2003")),
+         "merged3": (("kitti", "2001"), ("varied", "2000"), ("kitti2", "2002"), ("varied2", "2003"),
+                     ("kitti3", "2004"), ("varied3", "2005"))}
 for name, trees in ROOTS.items():
     merged = root / name
     merged.mkdir(exist_ok=True)
