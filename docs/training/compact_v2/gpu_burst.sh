@@ -9,7 +9,7 @@
 # its log; period.sh ADOPT=OUT RUN_ID=rN (the next run number) makes it the current run and scores it.
 # Usage: OUT=DIR gpu_burst.sh LIMIT       LIMIT: the main run's training time (8m)
 # The CPU check of the same command: OUT=/tmp/burst BATCH=2 WORKERS=0 gpu_burst.sh 1m
-# Environment: OUT (required), DATA (/tmp/emr_v2), TREE (merged2: data.sh's root of 140 drives),
+# Environment: OUT (required), DATA (/tmp/emr_v2), TREE (merged3: data.sh's root of 210 drives),
 #   RUN (/tmp/emr_gpu_run), REAL (.gpu/real;
 #   a missing folder trains on synthetic data alone), BATCH (8), ITERS (6), LR (2e-4),
 #   WORKERS (half the cores), PROBE (steps timed before the run, 12), TRAIN_ARGS.
@@ -17,7 +17,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../../.."  # the checkout's root (the device's copy may have no .git)
 LIMIT=${1:?usage: OUT=DIR gpu_burst.sh LIMIT}; OUT=${OUT:?set OUT to the folder that comes back}
 DOC=docs/training/compact_v2
-DATA=${DATA:-/tmp/emr_v2}; TREE=${TREE:-merged2}; RUN=${RUN:-/tmp/emr_gpu_run}
+DATA=${DATA:-/tmp/emr_v2}; TREE=${TREE:-merged3}; RUN=${RUN:-/tmp/emr_gpu_run}
 REAL=${REAL:-.gpu/real}
 BATCH=${BATCH:-8}; ITERS=${ITERS:-6}; LR=${LR:-2e-4}; PROBE=${PROBE:-12}
 WORKERS=${WORKERS:-$(( $(nproc) / 2 ))}

@@ -9,7 +9,8 @@
 # the new run's stage; REAL=1 adds the real frames of real_frames.py (data.sh writes them to
 # DATA/real from SHARED's real_sequences) as monocular folders, with the camera heights of its
 # intrinsics.txt (--real-camera-height; the term's weight is TRAIN_ARGS' --loss l_h=W). TREE
-# (merged) picks the synthetic root of data.sh a new run trains on (merged2: twice the drives).
+# (merged) picks the synthetic root of data.sh a new run trains on (merged2: twice the drives;
+# merged3: three times).
 # A resumed run keeps its settings.
 # ADOPT=DIR RUN_ID=rN takes a GPU burst's results (gpu_burst.sh's OUT) as run rN instead of
 # training here, and scores them (N: the next number; the curves plot r1, r2, ... in order).
