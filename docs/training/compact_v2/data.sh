@@ -3,9 +3,9 @@
 # card's 900000). `emr synth raw --exact` trees joined into KITTI raw roots, each tree's drives
 # linked under dates of its own year so that their names cannot collide:
 # - merged (periods 1-5): KITTI look, seed 1000 (year 2001); varied look, seed 2000 (2000);
-# - merged2 (period 6 on): those two and as many again, KITTI look seed 3000 (2002) and varied
+# - merged2 (period 6): those two and as many again, KITTI look seed 3000 (2002) and varied
 #   look seed 4000 (2003);
-# - merged3 (period 7 on): those four and as many again, KITTI look seed 5000 (2004) and varied
+# - merged3 (period 7 on): those four and 70 drives more, KITTI look seed 5000 (2004) and varied
 #   look seed 6000 (2005).
 # The real frames of real_frames.py go to DATA_DIR/real when SHARED (../shared beside the
 # checkout) holds the real sequences (the device's copy has none).
