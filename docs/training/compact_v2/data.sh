@@ -15,20 +15,25 @@ set -euo pipefail
 D=${1:?usage: data.sh DATA_DIR}
 JOBS=${JOBS:-$(nproc)}
 mkdir -p "$D"
-[ -f "$D/kitti/kitti_full.txt" ] || emr synth raw --out "$D/kitti" --seed 1000 --size 400x120 --drives 30 --frames 20 --exact --jobs "$JOBS"
-[ -f "$D/varied/kitti_full.txt" ] || emr synth raw --out "$D/varied" --seed 2000 --size 400x120 --drives 40 --frames 20 --exact --look varied --jobs "$JOBS"
-[ -f "$D/kitti2/kitti_full.txt" ] || emr synth raw --out "$D/kitti2" --seed 3000 --size 400x120 --drives 30 --frames 20 --exact --jobs "$JOBS"
-[ -f "$D/varied2/kitti_full.txt" ] || emr synth raw --out "$D/varied2" --seed 4000 --size 400x120 --drives 40 --frames 20 --exact --look varied --jobs "$JOBS"
-[ -f "$D/kitti3/kitti_full.txt" ] || emr synth raw --out "$D/kitti3" --seed 5000 --size 400x120 --drives 30 --frames 20 --exact --jobs "$JOBS"
-[ -f "$D/varied3/kitti_full.txt" ] || emr synth raw --out "$D/varied3" --seed 6000 --size 400x120 --drives 40 --frames 20 --exact --look varied --jobs "$JOBS"
+# tree, seed, drives, look (one line per tree; the roots below join the first 2, 4 and 6)
+while read -r tree seed drives look; do
+  [ -f "$D/$tree/kitti_full.txt" ] || emr synth raw --out "$D/$tree" --seed "$seed" --size 400x120 \
+    --drives "$drives" --frames 20 --exact --look "$look" --jobs "$JOBS" < /dev/null
+done <<'TREES'
+kitti 1000 30 kitti
+varied 2000 40 varied
+kitti2 3000 30 kitti
+varied2 4000 40 varied
+kitti3 5000 30 kitti
+varied3 6000 40 varied
+TREES
 python3 - "$D" <<'PY'
 import sys
 from pathlib import Path
 root = Path(sys.argv[1])
-ROOTS = {"merged": (("kitti", "2001"), ("varied", "2000")),
-         "merged2": (("kitti", "2001"), ("varied", "2000"), ("kitti2", "2002"), ("varied2", "2003")),
-         "merged3": (("kitti", "2001"), ("varied", "2000"), ("kitti2", "2002"), ("varied2", "2003"),
-                     ("kitti3", "2004"), ("varied3", "2005"))}
+TREES = (("kitti", "2001"), ("varied", "2000"), ("kitti2", "2002"), ("varied2", "2003"),
+         ("kitti3", "2004"), ("varied3", "2005"))  # each tree's year
+ROOTS = {"merged": TREES[:2], "merged2": TREES[:4], "merged3": TREES[:6]}
 for name, trees in ROOTS.items():
     merged = root / name
     merged.mkdir(exist_ok=True)
