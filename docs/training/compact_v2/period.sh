@@ -73,5 +73,5 @@ emr export --checkpoint "$RUN/final.pt" --iters 12 --size 400x120 -o "$RUN/$NAME
 emr card --model "$RUN/$NAME.onnx" --synthetic-tree "$CARD_TREE" --json "$DOC/card_$NAME.json" \
   --markdown "$DOC/card_$NAME.md"
 # shellcheck disable=SC2046  # the logs of every run, in order
-emr curves docs/training/warm_start/B1_train_log.jsonl $(ls "$DOC"/train_log_r*.jsonl.gz | sort -V) \
+emr curves docs/training/warm_start/B1_train_log.jsonl.gz $(ls "$DOC"/train_log_r*.jsonl.gz | sort -V) \
   -o "$DOC/curves.png" --terms loss,sup_flow,sup_disp,sup_twist_t,sup_ego_t,sup_rigidity --size 800x450
