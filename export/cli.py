@@ -42,7 +42,7 @@ def _source(checkpoint: str | None, preset: str | None, random_init: bool, seed:
                        "--random-init (a config alone has no weights)")
     import torch
 
-    from models_src.config import build_model
+    from models_src.build import build_model
     from models_src.config import preset as preset_config
 
     torch.manual_seed(seed)
@@ -106,3 +106,9 @@ def export_cmd(checkpoint, preset, random_init, seed, iters, size_wh, fp16, int8
                f"{precision}")
     _print_result(export_model(source, out_path, iters=iters, size_wh=size_wh, opset=opset,
                                precision=precision))
+
+
+if __name__ == "__main__":  # a source checkout without an install (no entry point)
+    from emr_infer.cli import standalone
+
+    standalone(export_cmd)

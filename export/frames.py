@@ -1,8 +1,8 @@
 """Graph feeds for parity checks and calibration: random, real and synthetic frame pairs.
 
 A feed is the dict of :data:`emr_infer.contract.INPUTS` -> float32 arrays at the model size
-(batch 1), exactly what :class:`emr_infer.predictor.Predictor` hands onnxruntime: frames are
-resized with :func:`emr_infer.resize.resize_image` and intrinsics with the half-pixel rule of
+(batch 1), exactly what :class:`emr_infer.runtime.predictor.Predictor` hands onnxruntime: frames are
+resized with :func:`emr_infer.runtime.resize.resize_image` and intrinsics with the half-pixel rule of
 :meth:`emr_infer.geometry.camera.Intrinsics.resize`.
 """
 
@@ -15,8 +15,8 @@ import numpy as np
 
 from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.geometry.camera import Intrinsics
-from emr_infer.images import load_image
-from emr_infer.resize import resize_image
+from emr_infer.runtime.images import load_image
+from emr_infer.runtime.resize import resize_image
 from emr_infer.synth.world import rig_intrinsics
 
 Feed = dict[str, np.ndarray]

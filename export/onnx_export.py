@@ -2,10 +2,11 @@
 
 Pipeline (:func:`export_model`):
 
-1. :class:`export.wrapper.ContractWrapper` (contract inputs -> contract outputs, batch 1, fixed
-   size) is traced by ``torch.onnx.export`` with the TorchScript exporter (``dynamo=False``:
-   torch >= 2.9 defaults to the dynamo exporter, so it is passed explicitly), opset 17 by
-   default (GridSample needs >= 16; DESIGN.md section 3), constant folding on, eval mode.
+1. :class:`models_src.contract_wrapper.ContractWrapper` (contract inputs -> contract outputs,
+   batch 1, fixed size) is traced by ``torch.onnx.export`` with the TorchScript exporter
+   (``dynamo=False``: torch >= 2.9 defaults to the dynamo exporter, so it is passed
+   explicitly), opset 17 by default (GridSample needs >= 16; DESIGN.md section 3), constant
+   folding on, eval mode.
    ``iters`` is a Python int, so the recurrent loop is unrolled exactly N times.
 2. Identity-aliased initializers are inlined, the contract's static output shapes declared
    (the tracer leaves some symbolic), then ``onnx.checker`` (full check) and strict shape
@@ -41,8 +42,8 @@ from export.frames import random_feed, synthetic_feed
 from export.graph import compact_names, inline_identity_initializers, node_count
 from export.metadata import PRECISIONS, build_metadata, read_metadata, set_metadata
 from export.precision import PrecisionReport, check, convert_fp16, measure, quantize_int8
-from export.wrapper import ContractWrapper, contract_shape
 from models_src.config import to_dict
+from models_src.contract_wrapper import ContractWrapper, contract_shape
 
 DEFAULT_SIZE_WH = (640, 192)
 DEFAULT_OPSET = 17
@@ -86,10 +87,10 @@ def resolve_source(model_or_checkpoint: Source, training_info: TrainingInfo
     if isinstance(model_or_checkpoint, nn.Module):
         model = model_or_checkpoint
         if not hasattr(model, "config"):
-            raise TypeError("export needs a model built by models_src.config.build_model "
+            raise TypeError("export needs a model built by models_src.build.build_model "
                             "(it has no .config)")
         return model, to_dict(model.config), training_info
-    from export.checkpoint import load_checkpoint
+    from models_src.checkpoint import load_checkpoint
 
     model, config, stored = load_checkpoint(model_or_checkpoint)
     return model, to_dict(config), training_info if training_info is not None else stored
@@ -228,8 +229,8 @@ def export_onnx(model_or_checkpoint: Source, out_path: str | os.PathLike, *, ite
     """Export an EMR model to ONNX under the runtime contract.
 
     Args:
-        model_or_checkpoint: a model built by ``models_src.config.build_model``, or the path
-            of a checkpoint (:mod:`export.checkpoint`).
+        model_or_checkpoint: a model built by ``models_src.build.build_model``, or the path
+            of a checkpoint (:mod:`models_src.checkpoint`).
         out_path: the ONNX file to write (replaced atomically; parents created).
         iters: refinement iterations N unrolled into the graph.
         size_wh: fixed input size (W, H), multiples of 8.

@@ -20,7 +20,7 @@ from torch import nn
 from emr_infer.contract import INPUTS, OUTPUT_NAMES
 from export.frames import Feed
 from export.metadata import read_metadata
-from export.wrapper import ContractWrapper
+from models_src.contract_wrapper import ContractWrapper
 
 #: Floor of the denominator of :func:`rel_l2` (an all-zero reference).
 TINY = 1e-12

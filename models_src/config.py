@@ -1,10 +1,10 @@
-"""Model configuration: frozen dataclasses, the ``paper`` and ``compact`` presets, dict round
-trip with a version, and the one builder :func:`build_model`.
+"""Model configuration: frozen dataclasses, the ``paper`` and ``compact`` presets and dict round
+trip with a version. It imports no network: :func:`models_src.build.build_model` builds one.
 
 A checkpoint stores ``to_dict(config)`` beside its ``state_dict``; ``config_from_dict`` +
-``build_model`` rebuild exactly that network. ``paper`` is the EMR-MSF architecture at the
-reference sizes (DESIGN.md sections 1 and 7); ``compact`` keeps the structure with smaller
-backbones and widths so that it trains on two CPU cores.
+:func:`models_src.build.build_model` rebuild exactly that network. ``paper`` is the EMR-MSF
+architecture at the reference sizes (DESIGN.md sections 1 and 7); ``compact`` keeps the
+structure with smaller backbones and widths so that it trains on two CPU cores.
 """
 
 from __future__ import annotations
@@ -247,33 +247,3 @@ def _convert(hint: Any, value: Any, path: str) -> Any:
     if typing.get_origin(hint) is tuple and isinstance(value, (list, tuple)):
         return tuple(value)
     return value
-
-
-def build_model(config: ModelConfig):
-    """The one builder: :class:`models_src.model.EMRModel` from a config (random init)."""
-    from models_src.model import EMRModel
-    from models_src.nets.depth import DepthNet
-    from models_src.nets.extractor import BasicEncoder, ContextNet, FPNContext
-    from models_src.nets.resnet import ResNet
-    from models_src.nets.swin import SwinEncoder
-    from models_src.nets.update import MaskDecoder, UpdateBlock
-
-    d, f, c, u = config.depth, config.feature, config.context, config.update
-    if d.encoder == "swin":
-        encoder = SwinEncoder(**dataclasses.asdict(d.swin))
-    else:
-        encoder = ResNet(d.resnet.block, d.resnet.layers, d.resnet.widths, d.resnet.num_stages)
-    depth_net = DepthNet(encoder, d.decoder_channels, d.num_bins, d.min_disp, d.max_disp,
-                         d.disp_ref_width, d.distill, d.flip_distill)
-    fnet = BasicEncoder(f.widths, f.output_dim, f.norm, f.block)
-    if c.kind == "fpn":
-        trunk = FPNContext(c.resnet.block, c.resnet.layers, c.resnet.widths, c.fpn_dim,
-                           4 * u.hidden_dim)
-    else:
-        trunk = BasicEncoder(c.encoder_widths, 4 * u.hidden_dim, c.norm, c.encoder_block)
-    update = UpdateBlock(u.hidden_dim, config.corr.channels, u.corr_dims, u.motion_dim,
-                         u.head_dim, u.embedding_dim, u.mask_embedding_dim, u.dilation,
-                         grad_clip=u.grad_clip)
-    return EMRModel(config=config, depth_net=depth_net, fnet=fnet,
-                    cnet=ContextNet(trunk, u.hidden_dim), update_block=update,
-                    mask_decoder=MaskDecoder(u.mask_embedding_dim, u.mask_decoder_dim))

@@ -110,7 +110,7 @@ class EMROutput(NamedTuple):
         disparity1, disparity2: (B, H, W) pixels at the input resolution, d = fx * B / depth,
             each on its own frame's pixels. Note: the ONNX contract's ``disparity2`` is a
             different quantity (frame-2 disparity of the point seen at a frame-1 pixel, KITTI's
-            ``disp_1``); :mod:`export.wrapper` derives it from ``depth1 + depth_change``.
+            ``disp_1``); :mod:`models_src.contract_wrapper` derives it from ``depth1 + depth_change``.
         se3_field ... scene_flow: the image1 -> image2 :class:`MotionEstimate` fields.
         iterations: per-iteration estimates (train mode), else ().
         depth_volumes: train mode: (frame 1, frame 2) :class:`DepthVolumes` (bin logits and
@@ -187,7 +187,7 @@ def _coarse_geometry(depth_ref: torch.Tensor, depth_other: torch.Tensor,
 
 
 class EMRModel(nn.Module):
-    """EMR-MSF; build it with :func:`models_src.config.build_model`.
+    """EMR-MSF; build it with :func:`models_src.build.build_model`.
 
     Args:
         config: the config it was built from (stored in checkpoints).

@@ -18,7 +18,7 @@ import click
 
 from emr_infer.errors import EmrError
 
-#: name -> "module:attribute" of each subcommand (a click command or group).
+#: name -> "module:attribute" of each torch-free subcommand (a click command or group).
 SUBCOMMANDS: dict[str, str] = {
     "eval": "emr_infer.cli.eval_cmd:eval_group",
     "synth": "emr_infer.cli.synth_cmd:synth_group",
@@ -27,12 +27,19 @@ SUBCOMMANDS: dict[str, str] = {
     "bench": "emr_infer.cli.bench_cmd:bench",
     "card": "emr_infer.cli.card_cmd:card",
     "curves": "emr_infer.cli.curves_cmd:curves",
-    # These need the [train] extra; their modules import torch only when run (train-bench
-    # only in its worker subprocesses).
-    "train": "models_src.train.cli:train_cmd",
-    "train-bench": "models_src.train.bench_cli:train_bench_cmd",
-    "export": "export.cli:export_cmd",
 }
+
+#: Entry-point group through which the floors above this package (``models_src``: ``train``,
+#: ``train-bench``; ``export``: ``export``) add their commands; pyproject.toml declares them,
+#: so this package never names, let alone imports, the torch side.
+PLUGIN_GROUP = "emr.commands"
+
+
+def plugin_commands() -> dict[str, str]:
+    """name -> "module:attribute" of the installed commands of :data:`PLUGIN_GROUP`."""
+    from importlib.metadata import entry_points
+
+    return {point.name: point.value for point in entry_points(group=PLUGIN_GROUP)}
 
 
 class Terminated(BaseException):
@@ -44,18 +51,28 @@ def _terminate(signum: int, frame: object) -> None:
 
 
 class LazyGroup(click.Group):
-    """A click group whose subcommands are imported only when used."""
+    """A click group whose subcommands are imported only when used.
 
-    def __init__(self, *args, lazy: dict[str, str], **kwargs):
+    Args:
+        lazy: name -> "module:attribute" of its subcommands.
+        plugins: also the commands of :data:`PLUGIN_GROUP` (looked up when first needed).
+    """
+
+    def __init__(self, *args, lazy: dict[str, str], plugins: bool = False, **kwargs):
         super().__init__(*args, **kwargs)
         self._lazy = lazy
+        self._plugins = plugins
+
+    def _table(self) -> dict[str, str]:
+        return {**plugin_commands(), **self._lazy} if self._plugins else self._lazy
 
     def list_commands(self, ctx: click.Context) -> list[str]:
-        return sorted(set(super().list_commands(ctx)) | set(self._lazy))
+        return sorted(set(super().list_commands(ctx)) | set(self._table()))
 
     def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
-        if name in self._lazy:
-            module_name, attr = self._lazy[name].split(":")
+        table = self._table()
+        if name in table:
+            module_name, attr = table[name].split(":")
             return getattr(importlib.import_module(module_name), attr)
         return super().get_command(ctx, name)
 
@@ -78,7 +95,16 @@ class LazyGroup(click.Group):
                 signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
 
-@click.group(cls=LazyGroup, lazy=SUBCOMMANDS, context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=LazyGroup, lazy=SUBCOMMANDS, plugins=True,
+             context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="emr")
 def main() -> None:
     """emr: self-supervised monocular scene flow (EMR-MSF)."""
+
+
+def standalone(command: click.Command) -> None:
+    """Run ``command`` as ``emr NAME`` runs it (the same one-line errors, signals and exit
+    codes), for ``python -m`` from a source checkout, where no entry point is installed."""
+    group = LazyGroup(name="emr", lazy={}, commands={command.name: command},
+                      context_settings={"help_option_names": ["-h", "--help"]})
+    group.main(args=[command.name, *sys.argv[1:]], prog_name="emr")

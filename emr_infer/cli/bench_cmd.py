@@ -1,6 +1,6 @@
 """``emr bench``: time the onnxruntime path (and torch eager on the same weights) and print a table.
 
-Parses the options, calls :func:`emr_infer.bench.run_bench` and prints; the measuring happens
+Parses the options, calls :func:`emr_infer.report.bench.run_bench` and prints; the measuring happens
 in worker subprocesses, so this command imports torch in none of its own code paths.
 """
 
@@ -73,7 +73,7 @@ def bench(model: str | None, size_text: str | None, iters: int | None, runs: int
           providers: str | None, torch_checkpoint: str | None, torch_config: str | None, seed: int, profile: bool,
           json_path: Path | None) -> None:
     """Latency, throughput, start-up time and peak memory of emr inference."""
-    from emr_infer.bench import BenchRequest, parse_size, rows_json, run_bench
+    from emr_infer.report.bench import BenchRequest, parse_size, rows_json, run_bench
     from emr_infer.atomic import atomic_write_text
 
     provider_list = tuple(p.strip() for p in providers.split(",") if p.strip()) if providers else None

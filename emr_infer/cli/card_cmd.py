@@ -1,6 +1,6 @@
 """``emr card``: the model card's accuracy numbers for an exported model, baselines beside them.
 
-Scores the model, zero flow, constant depth and DIS flow (:mod:`emr_infer.model_card`) on a held-out
+Scores the model, zero flow, constant depth and DIS flow (:mod:`emr_infer.report.model_card`) on a held-out
 synthetic KITTI Scene Flow tree (given, or rendered into a temporary folder) and on the real
 KITTI samples (``--odometry-frames`` shortens the sequence-01 drift run); prints a table, and
 optionally writes the flat key set as JSON (``--json``) and the MODEL.md accuracy section as
@@ -23,7 +23,7 @@ from emr_infer.cli.infer_cmd import warnings_to_stderr
 from emr_infer.errors import EmrError
 
 if TYPE_CHECKING:
-    from emr_infer.model_card import CardResult
+    from emr_infer.report.model_card import CardResult
 
 #: The repository's samples, used when ``--real-samples`` is not given and they exist.
 REPO_SAMPLES = Path(__file__).resolve().parents[2] / "samples" / "kitti"
@@ -31,7 +31,7 @@ REPO_SAMPLES = Path(__file__).resolve().parents[2] / "samples" / "kitti"
 
 def _table(result: CardResult) -> Table:
     """The card as a rich table: one row per metric, model beside the baselines."""
-    from emr_infer.model_card import PREDICTOR_TITLES, card_rows
+    from emr_infer.report.model_card import PREDICTOR_TITLES, card_rows
 
     table = Table(title=f"emr card: {Path(result.model).name}")
     for name in ("set", "metric"):
@@ -65,27 +65,27 @@ def card(model: str | None, synthetic_tree: Path | None, count: int | None, seed
          real_samples: Path | None, threads: int | None, odometry_frames: int | None, json_path: Path | None,
          markdown_path: Path | None) -> None:
     """Score MODEL and the trivial baselines for the model card."""
-    from emr_infer import model_card
-    from emr_infer.bench import parse_size
-    from emr_infer.predictor import resolve_model_path
+    from emr_infer.report import card_sets, model_card
+    from emr_infer.report.bench import parse_size
+    from emr_infer.runtime.predictor import resolve_model_path
 
     model = resolve_model_path(model)
     if synthetic_tree is not None and not synthetic_tree.is_dir():
         raise EmrError(f"synthetic tree not found: {synthetic_tree}")
     if count is not None and count < 1:
         raise EmrError(f"--count must be at least 1, got {count}")
-    if odometry_frames is not None and not 2 <= odometry_frames <= model_card.DRIFT_FRAMES:
-        raise EmrError(f"--odometry-frames must be 2 to {model_card.DRIFT_FRAMES}, got {odometry_frames}")
+    if odometry_frames is not None and not 2 <= odometry_frames <= card_sets.DRIFT_FRAMES:
+        raise EmrError(f"--odometry-frames must be 2 to {card_sets.DRIFT_FRAMES}, got {odometry_frames}")
     if real_samples is None and REPO_SAMPLES.is_dir():
         real_samples = REPO_SAMPLES
     console = Console(stderr=True)
     with warnings_to_stderr():
         result = model_card.build_card(
             model, synthetic_tree=synthetic_tree, real_samples=real_samples,
-            count=model_card.SYNTH_COUNT if count is None else count,
-            seed=model_card.SYNTH_SEED if seed is None else seed,
-            size_wh=model_card.SYNTH_SIZE if size is None else parse_size(size), threads=threads,
-            drift_frames=model_card.DRIFT_FRAMES if odometry_frames is None else odometry_frames,
+            count=card_sets.SYNTH_COUNT if count is None else count,
+            seed=card_sets.SYNTH_SEED if seed is None else seed,
+            size_wh=card_sets.SYNTH_SIZE if size is None else parse_size(size), threads=threads,
+            drift_frames=card_sets.DRIFT_FRAMES if odometry_frames is None else odometry_frames,
             progress=lambda stage: console.print(f"[dim]{stage}...[/dim]"))
     Console().print(_table(result))
     for note in result.notes:

@@ -1,7 +1,7 @@
 """``emr curves``: plot the loss terms of training logs as a PNG (torch-free).
 
 Reads one or more ``train_log.jsonl`` files, concatenated in the given order (a stage-2 run
-after its stage-1 run), draws the chosen terms with :func:`emr_infer.curves.draw_curves`,
+after its stage-1 run), draws the chosen terms with :func:`emr_infer.report.curves.draw_curves`,
 writes the PNG atomically and prints, per term, the points and the first and last
 moving-average values.
 """
@@ -43,8 +43,8 @@ def _table(rows: list[tuple[str, int, float, float]], window: int) -> Table:
 def curves(logs: tuple[Path, ...], output: Path, terms: str | None, window: int, size: str) -> None:
     """Plot the loss terms of training logs (train_log.jsonl or .jsonl.gz; several are
     concatenated in order)."""
-    from emr_infer.bench import parse_size
-    from emr_infer.curves import default_terms, draw_curves, read_curves, summarize, write_curves_png
+    from emr_infer.report.bench import parse_size
+    from emr_infer.report.curves import default_terms, draw_curves, read_curves, summarize, write_curves_png
 
     data = read_curves(logs)
     chosen = default_terms(data) if terms is None else _terms(terms)

@@ -4,7 +4,7 @@
 - ``emr eval kitti --split odometry --gt GT.txt --pred EST.txt [...]``: t_err/r_err/ATE.
 - ``emr eval kitti --split eigen --gt GT.npz --pred PRED.npz``: the Eigen depth metrics.
 - With ``--model M`` (an exported ONNX file or ``default``) instead of ``--pred``, the model
-  makes the predictions (:mod:`emr_infer.evaluate_model`): ``--split training --data ROOT``,
+  makes the predictions (:mod:`emr_infer.report.evaluate_model`): ``--split training --data ROOT``,
   ``--split eigen --data RAW_ROOT --split-file LIST --gt GT.npz``, ``--split odometry --data
   ODOM_ROOT --seq 09 10``; ``--write-pred`` keeps the predictions as files ``--pred`` reads.
   At most one of ``--pred`` and ``--model``; with neither, the bundled model runs (as in
@@ -174,7 +174,7 @@ def _run_files(o: dict, console: Console) -> None:
 @contextlib.contextmanager
 def model_progress(description: str) -> Iterator[Callable[[int, int], None]]:
     """A rich progress bar on stderr (hidden when stderr is not a terminal) as a
-    ``progress(done, total)`` callback of :mod:`emr_infer.evaluate_model`."""
+    ``progress(done, total)`` callback of :mod:`emr_infer.report.evaluate_model`."""
     with pair_progress() as bar:
         task = bar.add_task(description, total=None)
         yield lambda done, total: bar.update(task, completed=done, total=total or None)
@@ -200,8 +200,8 @@ def _has_model_inputs(o: dict) -> bool:
 
 
 def _evaluate_with_model(o: dict, predictor, baseline: float, progress: Callable[[int, int], None]):
-    """The split's result (:mod:`emr_infer.evaluate_model`) for the parsed options."""
-    from emr_infer import evaluate_model as em
+    """The split's result (:mod:`emr_infer.report.evaluate_model`) for the parsed options."""
+    from emr_infer.report import evaluate_model as em
 
     common = {"baseline": baseline, "write_pred": o["write_pred"], "progress": progress}
     if o["split"] == "training":
@@ -216,7 +216,7 @@ def _evaluate_with_model(o: dict, predictor, baseline: float, progress: Callable
 
 def _run_model(o: dict, console: Console) -> None:
     """Run a model (``--model``) over the split and score it."""
-    from emr_infer.predictor import Predictor, resolve_baseline
+    from emr_infer.runtime.predictor import Predictor, resolve_baseline
 
     split = o["split"]
     if not _has_model_inputs(o):

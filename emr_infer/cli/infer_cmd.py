@@ -1,7 +1,7 @@
 """``emr infer``: run the ONNX model over frame pairs and write their results.
 
-Parses the arguments, calls :class:`emr_infer.predictor.Predictor` and
-:func:`emr_infer.outputs.write_result`, and prints; no maths here.
+Parses the arguments, calls :class:`emr_infer.runtime.predictor.Predictor` and
+:func:`emr_infer.runtime.outputs.write_result`, and prints; no maths here.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def read_camera_file(path: Path) -> Camera:
 def resolve_camera(intrinsics: str | None, calib: str | None, baseline: float | None) -> Camera:
     if intrinsics and calib:
         raise EmrError("give either --intrinsics or --calib, not both")
-    from emr_infer.predictor import resolve_baseline
+    from emr_infer.runtime.predictor import resolve_baseline
 
     if intrinsics:
         camera = Camera(parse_intrinsics(intrinsics))
@@ -115,7 +115,7 @@ def pair_progress():
 
 def pixel_cap(option: int | None) -> int | None:
     """``--max-pixels``: None (absent) = the default cap, 0 = no cap, else the cap."""
-    from emr_infer.predictor import MAX_PIXELS
+    from emr_infer.runtime.predictor import MAX_PIXELS
 
     return MAX_PIXELS if option is None else (option or None)
 
@@ -126,10 +126,10 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
     """Run the pairs; returns (written, already complete, one line per pair whose outputs were
     not finite: those are reported and skipped, the others go on)."""
     from emr_infer import __version__
-    from emr_infer.images import FileSource, Shard, open_source
-    from emr_infer.outputs import (NonFiniteOutput, input_fingerprint, is_current, result_record,
-                                   result_state, write_result)
-    from emr_infer.predictor import Predictor
+    from emr_infer.runtime.images import FileSource, Shard, open_source
+    from emr_infer.runtime.outputs import (NonFiniteOutput, input_fingerprint, is_current, result_record,
+                                           result_state, write_result)
+    from emr_infer.runtime.predictor import Predictor
 
     shard = Shard.parse(shard_text)
     source = open_source(inputs)
@@ -205,7 +205,7 @@ def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: 
     Inputs are two frames, a folder of frames (consecutive pairs, natural order), a text list
     of pairs ("first second [id]" per line) or a video. Results already complete are skipped.
     """
-    from emr_infer.outputs import parse_formats
+    from emr_infer.runtime.outputs import parse_formats
 
     formats = parse_formats(format_text)
     camera = resolve_camera(intrinsics, calib, baseline)

@@ -6,7 +6,7 @@ and ``calib.txt``, whose camera gives the intrinsics and the baseline), or any f
 ``--calib``/``--intrinsics``. Consecutive pairs (k, k+1) give T_ego(k -> k+1); the poses are
 chained from the identity as ``pose[k+1] = pose[k] @ inv(T_ego)`` (camera-to-world, KITTI's
 layout, 12 numbers a line) and written atomically. The maths is
-:func:`emr_infer.evaluate_model.sequence_trajectory`.
+:func:`emr_infer.report.evaluate_model.sequence_trajectory`.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def _sequence_calib(folder: Path, camera: int) -> Camera:
 
 def _resolve(source: Path, camera: int | None, explicit: Camera, given: bool):
     """(frame source, camera model, grey) for the command's input."""
-    from emr_infer.images import open_source
+    from emr_infer.runtime.images import open_source
 
     chosen = sequence_camera(source, camera)
     if chosen is None:
@@ -81,9 +81,9 @@ def odometry(source: Path, output: Path, model: str | None, intrinsics: str | No
              baseline: float | None, camera: str | None, threads: int | None, providers: str | None) -> None:
     """Estimate the camera trajectory of a frame sequence and write it as a KITTI pose file."""
     from emr_infer.cli.eval_cmd import model_progress
-    from emr_infer.evaluate_model import sequence_trajectory
+    from emr_infer.report.evaluate_model import sequence_trajectory
     from emr_infer.kitti.poses import write_poses
-    from emr_infer.predictor import Predictor
+    from emr_infer.runtime.predictor import Predictor
 
     if not source.exists():
         raise EmrError(f"input not found: {source}")
@@ -103,7 +103,7 @@ def odometry(source: Path, output: Path, model: str | None, intrinsics: str | No
 
 def _checked(pairs, camera: Camera):
     """The pairs, refusing frames whose size differs from a calibration that states its size."""
-    from emr_infer.images import FramePair
+    from emr_infer.runtime.images import FramePair
 
     for pair in pairs:
         if camera.size_wh is None:

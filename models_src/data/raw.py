@@ -40,7 +40,7 @@ from torch.utils.data import Dataset
 from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.errors import EmrError
 from emr_infer.geometry.camera import Intrinsics
-from emr_infer.images import open_source
+from emr_infer.runtime.images import open_source
 from emr_infer.kitti.datasets import KittiRaw, RawFrame, StereoPair, read_split_list
 from models_src.data.augment import AugmentConfig, sample_params
 from models_src.data.exact_gt import EXACT_FLAG, augment_targets, exact_path, read_targets

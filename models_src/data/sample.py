@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from emr_infer.geometry.camera import Intrinsics
-from emr_infer.images import load_image
+from emr_infer.runtime.images import load_image
 from models_src.data.augment import VIEWS, AugmentConfig, AugmentParams, augment
 
 

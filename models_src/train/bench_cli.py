@@ -112,3 +112,9 @@ def train_bench_cmd(trees, preset, stage, batch_sizes, iters, steps, warmup, thr
             atomic_write_text(json_path, rows_json(rows))
         except OSError as err:
             raise EmrError(f"cannot write {json_path}: {err.strerror}") from None
+
+
+if __name__ == "__main__":  # a source checkout without an install (no entry point)
+    from emr_infer.cli import standalone
+
+    standalone(train_bench_cmd)

@@ -294,3 +294,9 @@ def train_cmd(ctx: click.Context, **options: Any) -> None:
     loss = result.last_record.get("loss")
     summary = f", last loss {loss:.4f}" if loss is not None else ""
     click.echo(f"trained {result.steps} steps{summary}; final checkpoint {result.final}")
+
+
+if __name__ == "__main__":  # a source checkout without an install (no entry point)
+    from emr_infer.cli import standalone
+
+    standalone(train_cmd)

@@ -1,13 +1,13 @@
-"""Resumable training checkpoints: the export checkpoint format plus the training state.
+"""Resumable training checkpoints: the checkpoint format plus the training state.
 
-A training checkpoint (``last.pt``) is a file of the format :mod:`export.checkpoint` reads
+A training checkpoint (``last.pt``) is a file of the format :mod:`models_src.checkpoint` reads
 (``format``, ``version``, ``config``, ``state_dict``, ``training``) with one more key::
 
     "train_state": {"train_config": TrainConfig as a dict, "optimizer": Adam state_dict,
                     "step": optimiser steps done, "epoch": global epoch to run next or now,
                     "batch": batches of that epoch already done, "rng": RNG states}
 
-so ``export.checkpoint.load_checkpoint`` reads it like any checkpoint, and ``--resume`` restores
+so ``models_src.checkpoint.load_checkpoint`` reads it like any checkpoint, and ``--resume`` restores
 everything the next step depends on.
 
 A *packed* checkpoint (``emr train --pack-to``, the copy a long run keeps in the repository) is
@@ -38,7 +38,7 @@ from torch import nn
 
 from emr_infer.errors import EmrError
 from emr_infer.atomic import atomic_write_bytes
-from export.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
+from models_src.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
 from models_src.config import to_dict as model_to_dict
 from models_src.train.config import TrainConfig, from_dict, to_dict
 

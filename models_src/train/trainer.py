@@ -6,7 +6,7 @@
 - ``last.pt``: a resumable checkpoint (:mod:`models_src.train.state`) every
   ``checkpoint_every`` steps and at the end;
 - ``final.pt``: the trained weights in the plain checkpoint format of
-  :mod:`export.checkpoint` (config + weights + training info), what ``emr export`` reads.
+  :mod:`models_src.checkpoint` (config + weights + training info), what ``emr export`` reads.
 
 ``time_limit`` (seconds of wall clock, e.g. a GPU lease) stops the run cleanly before the
 first step that would start after it, writing both checkpoints as at the end; a later
@@ -39,8 +39,8 @@ import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 
 from emr_infer.errors import EmrError
-from export.checkpoint import load_checkpoint, save_checkpoint
-from models_src.config import build_model
+from models_src.build import build_model
+from models_src.checkpoint import load_checkpoint, save_checkpoint
 from models_src.config import to_dict as model_to_dict
 from models_src.train.config import (TrainConfig, cycle_factor, learning_rate, stage_plan,
                                      step_limit, to_dict)

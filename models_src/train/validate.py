@@ -1,10 +1,10 @@
 """Validation pass: the model on a KITTI Scene Flow 2015 style tree, scored D1/D2/Fl/SF.
 
 Every image with ``occ`` ground truth goes through the same steps as the runtime: the frames
-are resized to the model size (``emr_infer.resize.resize_image``), intrinsics follow the
-half-pixel rule, the model runs through the export contract (``export.wrapper``, so D2 is the
+are resized to the model size (``emr_infer.runtime.resize.resize_image``), intrinsics follow the
+half-pixel rule, the model runs through the export contract (``models_src.contract_wrapper``, so D2 is the
 frame-2 disparity registered to frame 1), and the outputs go back to the GT size with the
-runtime's unit rules (``emr_infer.resize.resize_outputs``: flow u x W/w and v x H/h, disparity
+runtime's unit rules (``emr_infer.runtime.resize.resize_outputs``: flow u x W/w and v x H/h, disparity
 x W/w). Scores are the devkit's pooled ones (``emr_infer.metrics.sceneflow``).
 """
 
@@ -16,11 +16,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from emr_infer.images import load_image
+from emr_infer.runtime.images import load_image
 from emr_infer.kitti.datasets import SceneFlow2015
 from emr_infer.metrics.sceneflow import SceneFlowAccumulator
-from emr_infer.resize import resize_image, resize_outputs
-from export.wrapper import ContractWrapper
+from emr_infer.runtime.resize import resize_image, resize_outputs
+from models_src.contract_wrapper import ContractWrapper
 from emr_infer.contract import OUTPUT_NAMES
 
 #: The outputs the scene-flow metrics read.

@@ -21,7 +21,8 @@ def make_compact(seed: int = SEED):
     """A randomly initialised compact model (eval mode), reproducible from ``seed``."""
     import torch
 
-    from models_src.config import build_model, compact
+    from models_src.build import build_model
+    from models_src.config import compact
 
     torch.manual_seed(seed)
     return build_model(compact()).eval()

@@ -9,14 +9,13 @@ import click
 import pytest
 from click.testing import CliRunner
 
-from emr_infer.cli import LazyGroup
+from emr_infer.cli import main
 from export.cli import INSTALL_HINT, parse_size
 
 NO_TORCH = """
 import sys
 sys.modules['torch'] = None  # import torch now raises ImportError
-from emr_infer.cli import SUBCOMMANDS, main
-SUBCOMMANDS.setdefault('export', 'export.cli:export_cmd')
+from emr_infer.cli import main
 main(['export', '--config', 'compact', '--random-init', '--out', sys.argv[1]])
 """
 
@@ -26,8 +25,8 @@ NOTHING = ("nothing to export: give --checkpoint CKPT, or --config compact|paper
 
 @pytest.fixture
 def emr():
-    """The emr group with the export command registered (as the lead registers it)."""
-    return click.group(cls=LazyGroup, lazy={"export": "export.cli:export_cmd"})(lambda: None)
+    """The emr group; ``export`` joins it through its entry point."""
+    return main
 
 
 def test_without_torch_says_how_to_install(tmp_path):

@@ -14,10 +14,10 @@ from emr_infer.contract import (CONTRACT_VERSION, INPUTS, METADATA_KEYS, OUTPUT_
                                 OUTPUTS)
 from emr_infer.geometry.camera import Intrinsics  # noqa: E402
 from emr_infer.geometry.motion import motion_from_se3_field  # noqa: E402
-from emr_infer.predictor import Predictor  # noqa: E402
+from emr_infer.runtime.predictor import Predictor  # noqa: E402
 from export.metadata import UNTRAINED, build_metadata, is_untrained  # noqa: E402
 from export.onnx_export import describe  # noqa: E402
-from export.wrapper import contract_shape  # noqa: E402
+from models_src.contract_wrapper import contract_shape  # noqa: E402
 from models_src.config import compact, config_from_dict  # noqa: E402
 from tests.export.helpers import FAST_ITERS, FAST_SIZE, PAIR, kitti_intrinsics  # noqa: E402
 

@@ -11,11 +11,11 @@ from onnx import TensorProto, helper, numpy_helper
 torch = pytest.importorskip("torch")
 
 from emr_infer.errors import EmrError  # noqa: E402
-from export.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
+from models_src.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from export.frames import synthetic_feed  # noqa: E402
 from export.graph import compact_names, inline_identity_initializers  # noqa: E402
 from export.onnx_export import resolve_source  # noqa: E402
-from export.wrapper import ContractWrapper, contract_shape, registered_disparity  # noqa: E402
+from models_src.contract_wrapper import ContractWrapper, contract_shape, registered_disparity  # noqa: E402
 from models_src.config import compact  # noqa: E402
 from tests.export.helpers import FAST_SIZE, kitti_intrinsics, kitti_pair_feed  # noqa: E402
 

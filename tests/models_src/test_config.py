@@ -7,8 +7,9 @@ import pytest
 import torch
 
 from emr_infer.errors import EmrError
-from models_src.config import (CONFIG_VERSION, DepthConfig, ModelConfig, build_model, compact,
-                               config_from_dict, paper, preset, to_dict)
+from models_src.build import build_model
+from models_src.config import (CONFIG_VERSION, DepthConfig, ModelConfig, compact, config_from_dict,
+                               paper, preset, to_dict)
 
 
 @pytest.mark.parametrize("make", [paper, compact])

@@ -8,7 +8,8 @@ import torch
 import models_src.model as model_module
 from emr_infer.geometry.camera import Intrinsics
 from emr_infer.geometry.motion import motion_from_se3_field
-from models_src.config import build_model, compact, config_from_dict, paper, to_dict
+from models_src.build import build_model
+from models_src.config import compact, config_from_dict, paper, to_dict
 from models_src.geometry.se3 import se3_exp
 from models_src.model import INTERNAL_DEPTH_PER_METRE, EMROutput, scale_translation
 

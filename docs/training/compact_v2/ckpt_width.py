@@ -6,7 +6,7 @@ Usage: python docs/training/compact_v2/ckpt_width.py CHECKPOINT
 
 import sys
 
-from export.checkpoint import load_checkpoint
+from models_src.checkpoint import load_checkpoint
 
 if __name__ == "__main__":
     print(load_checkpoint(sys.argv[1])[1].depth.disp_ref_width)

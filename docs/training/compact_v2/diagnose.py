@@ -21,8 +21,8 @@ import numpy as np
 from emr_infer.kitti import png
 from emr_infer.kitti.calib import raw_calib_for_width
 from emr_infer.metrics.sceneflow import outliers
-from emr_infer.model_card import dis_flow
-from emr_infer.predictor import Predictor
+from emr_infer.report.card_scores import dis_flow
+from emr_infer.runtime.predictor import Predictor
 
 SAMPLES = Path(__file__).resolve().parents[3] / "samples/kitti/scene_flow_2015/training"
 ROWS = ((150, 250), (250, 376))

@@ -22,8 +22,10 @@ REAL=${REAL:-.gpu/real}
 BATCH=${BATCH:-8}; ITERS=${ITERS:-6}; LR=${LR:-2e-4}; PROBE=${PROBE:-12}
 WORKERS=${WORKERS:-$(( $(nproc) / 2 ))}
 export PYTHONPATH="$(pwd)${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1
-if ! command -v emr >/dev/null; then
-  emr() { python3 -m emr_infer.cli "$@"; }
+if ! command -v emr >/dev/null; then  # no install: no entry points, so train runs by module
+  emr() {
+    if [ "$1" = train ]; then shift; python3 -m models_src.train.cli "$@"; else python3 -m emr_infer.cli "$@"; fi
+  }
   export -f emr
 fi
 python3 -c "import torch; print('gpu_burst: torch', torch.__version__, 'cuda', torch.cuda.is_available(),

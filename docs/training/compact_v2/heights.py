@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from emr_infer.conventions import KITTI_BASELINE
-from export.checkpoint import load_checkpoint
+from models_src.checkpoint import load_checkpoint
 from models_src.data.sample import read_rgb
 from models_src.losses.height import region_log_heights, trimmed_mean
 from models_src.nets.depth import disparity_to_depth

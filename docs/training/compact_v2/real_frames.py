@@ -40,8 +40,8 @@ import numpy as np
 
 from emr_infer.atomic import atomic_write_text
 from emr_infer.geometry.camera import Intrinsics
-from emr_infer.images import load_image
-from emr_infer.resize import resize_image
+from emr_infer.runtime.images import load_image
+from emr_infer.runtime.resize import resize_image
 
 KITTI = Intrinsics(721.5377, 721.5377, 609.5593, 172.854)
 NUSCENES = Intrinsics(1260.0, 1260.0, 821.5, 481.0)

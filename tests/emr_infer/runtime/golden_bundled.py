@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from emr_infer.kitti.calib import raw_calib_for_width
-from emr_infer.predictor import DEFAULT_MODEL, Predictor
+from emr_infer.runtime.predictor import DEFAULT_MODEL, Predictor
 
 SAMPLES = Path(__file__).resolve().parents[3] / "samples" / "kitti" / "scene_flow_2015" / "training" / "image_2"
 PAIR = (SAMPLES / "000000_10.png", SAMPLES / "000000_11.png")

@@ -10,7 +10,7 @@ every entry. The model file itself must be the one the golden file was made from
 import numpy as np
 import pytest
 
-from emr_infer.predictor import DEFAULT_MODEL
+from emr_infer.runtime.predictor import DEFAULT_MODEL
 
 from .golden_bundled import GOLDEN, KEPT, compute
 
@@ -81,7 +81,7 @@ def test_bundled_model_matches_its_torch_weights_on_the_sample_pair(tmp_path):
         pytest.skip(f"the bundled model's weights are in git history ({WEIGHTS_COMMIT}), "
                     f"which this checkout lacks")
     from emr_infer.kitti.calib import raw_calib_for_width
-    from export.checkpoint import load_checkpoint
+    from models_src.checkpoint import load_checkpoint
     from export.frames import pair_feed
     from export.parity import parity_report
 

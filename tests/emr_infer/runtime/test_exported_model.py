@@ -14,7 +14,7 @@ import pytest
 from click.testing import CliRunner
 
 from emr_infer.cli import main
-from emr_infer.predictor import Predictor, default_intrinsics
+from emr_infer.runtime.predictor import Predictor, default_intrinsics
 
 pytestmark = [pytest.mark.torch]
 
@@ -27,7 +27,8 @@ MODEL_WH = (128, 64)
 def untrained_model(tmp_path_factory):
     torch = pytest.importorskip("torch")
     from export.onnx_export import export_onnx
-    from models_src.config import build_model, preset
+    from models_src.build import build_model
+    from models_src.config import preset
 
     torch.manual_seed(0)
     path = tmp_path_factory.mktemp("export") / "compact_untrained_128x64_n1.onnx"

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from emr_infer.outputs import MARKER
+from emr_infer.runtime.outputs import MARKER
 
 FRAMES = 8
 #: Results that must be complete before the signal is sent (so it lands mid-run).

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from emr_infer.errors import EmrError
-from emr_infer.images import (ImageConversionWarning, Shard, exif_orientation, load_image, open_source,
-                              to_rgb8)
+from emr_infer.runtime.images import (ImageConversionWarning, Shard, exif_orientation, load_image, open_source,
+                                      to_rgb8)
 
 RED_BGR = (0, 0, 255)
 

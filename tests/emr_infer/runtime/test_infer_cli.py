@@ -13,9 +13,9 @@ from click.testing import CliRunner
 from emr_infer.cli import main
 from emr_infer.cli.infer_cmd import read_camera_file
 from emr_infer.errors import EmrError
-from emr_infer.outputs import DEFAULT_FORMATS, expected_files
+from emr_infer.runtime.outputs import DEFAULT_FORMATS, expected_files
 
-from .conftest import build_fixture_model
+from tests.emr_infer.conftest import build_fixture_model
 
 RAW_CALIB = Path(__file__).parents[3] / "emr_infer" / "assets" / "raw_calib" / "calib_cam_to_cam_2011_09_26.txt"
 
@@ -83,7 +83,7 @@ def test_a_result_of_other_inputs_is_recomputed_not_kept(tmp_path, pair, fixture
 
 
 def test_a_failed_recompute_keeps_the_old_result(tmp_path, pair, fixture_model, monkeypatch):
-    from emr_infer import outputs
+    from emr_infer.runtime import outputs
 
     out = tmp_path / "out"
     assert _infer(*pair, "-o", out, "--model", fixture_model, "--format", "npz").exit_code == 0
@@ -241,7 +241,7 @@ def test_bad_calibration_files(tmp_path, text):
 
 
 def test_a_pair_with_non_finite_outputs_is_listed_and_the_batch_goes_on(tmp_path, fixture_model, monkeypatch):
-    from emr_infer.predictor import Predictor
+    from emr_infer.runtime.predictor import Predictor
 
     folder = tmp_path / "seq"
     folder.mkdir()

@@ -9,8 +9,8 @@ from emr_infer.cli import main
 from emr_infer.geometry.se3 import chain_trajectory
 from emr_infer.kitti.poses import read_poses
 
-from .conftest import fixture_transform
-from .fixture_trees import write_frame, write_odometry_sequence
+from tests.emr_infer.conftest import fixture_transform
+from tests.emr_infer.fixture_trees import write_frame, write_odometry_sequence
 
 
 def run(*args):

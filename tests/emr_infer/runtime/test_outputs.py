@@ -11,11 +11,12 @@ import pytest
 from emr_infer.errors import EmrError
 from emr_infer.geometry.se3 import se3_exp
 from emr_infer.kitti.png import read_disp_png, read_flow_png
-from emr_infer import atomic, outputs
-from emr_infer.outputs import FORMAT_GROUPS, expected_files, parse_formats, result_state, write_result
-from emr_infer.predictor import default_intrinsics
-from emr_infer.images import load_image
-from emr_infer.visualize import read_ply
+from emr_infer import atomic
+from emr_infer.runtime import outputs
+from emr_infer.runtime.outputs import FORMAT_GROUPS, expected_files, parse_formats, result_state, write_result
+from emr_infer.runtime.predictor import default_intrinsics
+from emr_infer.runtime.images import load_image
+from emr_infer.report.visualize import read_ply
 
 ALL = ("npz", "png", "kitti", "ply")
 

@@ -8,12 +8,13 @@ import pytest
 from emr_infer.errors import EmrError
 from emr_infer.geometry.camera import Intrinsics, depth_to_disparity
 from emr_infer.geometry.motion import motion_from_se3_field
-from emr_infer.predictor import (
+from emr_infer.runtime.predictor import (
     IntrinsicsFallbackWarning, Predictor, default_intrinsics, resolve_baseline, resolve_intrinsics,
 )
-from emr_infer.session import CPU, ProviderFallbackWarning, cache_dir, resolve_providers
+from emr_infer.runtime.session import CPU, ProviderFallbackWarning, cache_dir, resolve_providers
 
-from .conftest import DEPTH_PER_BASELINE, FIXTURE_WH, TRANSLATION, build_fixture_model, fixture_transform
+from tests.emr_infer.conftest import (DEPTH_PER_BASELINE, FIXTURE_WH, TRANSLATION, build_fixture_model,
+                                     fixture_transform)
 
 
 @pytest.mark.parametrize("size_wh, expected", [
@@ -132,7 +133,7 @@ def test_models_that_break_the_contract_are_refused(tmp_path, metadata, drop, ma
 
 
 def test_missing_default_model_says_to_pass_model(tmp_path, monkeypatch):
-    monkeypatch.setattr("emr_infer.predictor.DEFAULT_MODEL", tmp_path / "absent.onnx")
+    monkeypatch.setattr("emr_infer.runtime.predictor.DEFAULT_MODEL", tmp_path / "absent.onnx")
     with pytest.raises(EmrError, match="--model"):
         Predictor()
 
@@ -200,9 +201,9 @@ def test_a_graph_planted_in_the_cache_is_not_used(tmp_path, monkeypatch):
 
 
 def test_bundled_model_names_resolve_inside_the_package(tmp_path, monkeypatch):
-    from emr_infer.predictor import bundled_models, resolve_model_path
+    from emr_infer.runtime.predictor import bundled_models, resolve_model_path
 
-    monkeypatch.setattr("emr_infer.predictor.BUNDLED_DIR", tmp_path)
+    monkeypatch.setattr("emr_infer.runtime.predictor.BUNDLED_DIR", tmp_path)
     (tmp_path / "emr_fast.onnx").write_bytes(b"x")
     assert bundled_models() == ["emr_fast"]
     assert resolve_model_path("emr_fast") == tmp_path / "emr_fast.onnx"
@@ -213,7 +214,7 @@ def test_bundled_model_names_resolve_inside_the_package(tmp_path, monkeypatch):
 
 
 def test_threads_are_bounded_by_the_usable_cores(monkeypatch):
-    from emr_infer import session
+    from emr_infer.runtime import session
 
     monkeypatch.setattr(session, "usable_cores", lambda: 2)
     for ok in (None, 0, 1, 2):
@@ -265,7 +266,7 @@ def test_unpickling_a_predictor_whose_model_changed_is_refused(tmp_path):
 
 def test_outputs_of_the_wrong_shape_are_one_error_naming_the_output():
     from emr_infer.contract import OUTPUTS
-    from emr_infer.predictor import check_output_shapes
+    from emr_infer.runtime.predictor import check_output_shapes
 
     def arrays(h, w):
         dims = {"H": h, "W": w}

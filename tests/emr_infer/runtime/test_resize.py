@@ -6,7 +6,7 @@ import pytest
 from emr_infer.geometry.camera import Intrinsics
 from emr_infer.geometry.motion import motion_from_se3_field
 from emr_infer.geometry.se3 import se3_exp, so3_log
-from emr_infer.resize import (
+from emr_infer.runtime.resize import (
     OUTPUT_RULES, resize_disparity, resize_flow, resize_image, resize_map, resize_outputs, resize_se3_field,
 )
 from emr_infer.contract import OUTPUT_NAMES

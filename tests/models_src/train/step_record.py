@@ -109,7 +109,7 @@ def build_objective(loss_overrides: dict | None = None, disp_ref_width: int | No
 
     import torch
 
-    from models_src.config import build_model
+    from models_src.build import build_model
     from models_src.losses.config import LossConfig
     from models_src.train.objective import TrainingObjective
     from tests.models_src.train.helpers import tiny_model

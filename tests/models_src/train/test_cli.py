@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from emr_infer.cli import SUBCOMMANDS, main
+from emr_infer.cli import main
 from emr_infer.errors import EmrError
 from models_src.train.cli import (build_config, parse_duration, parse_epochs,
                                   parse_loss_settings, parse_size, parse_stages)
@@ -21,12 +21,6 @@ from tests.models_src.train.fake_raw import make_textured_raw_tree
 ROOT = Path(__file__).resolve().parents[3]
 TINY = ["--resize", "80x72", "--crop", "64x64", "--iters", "2", "--batch-size", "1",
         "--workers", "0", "--quiet"]
-
-
-@pytest.fixture(autouse=True)
-def registered(monkeypatch):
-    """``train`` in the CLI group (the lead registers it in emr_infer/cli/__init__.py)."""
-    monkeypatch.setitem(SUBCOMMANDS, "train", "models_src.train.cli:train_cmd")
 
 
 def _invoke(*args: str):
@@ -206,8 +200,7 @@ def test_parse_size():
 def test_missing_torch_is_reported_in_one_line(tmp_path):
     code = (
         "import sys; sys.modules['torch'] = None\n"
-        "from emr_infer.cli import SUBCOMMANDS, main\n"
-        "SUBCOMMANDS['train'] = 'models_src.train.cli:train_cmd'\n"
+        "from emr_infer.cli import main\n"
         f"main(['train', '--out', {str(tmp_path / 'r')!r}])\n")
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert run.returncode == 2

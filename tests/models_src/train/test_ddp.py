@@ -32,7 +32,7 @@ def test_two_gloo_ranks_train_to_identical_weights(raw_root, tmp_path):
 
 def _initial() -> dict[str, torch.Tensor]:
     """The weights before training (the trainer seeds with the config's seed, 0)."""
-    from models_src.config import build_model
+    from models_src.build import build_model
     from tests.models_src.train.helpers import tiny_model
 
     torch.manual_seed(0)

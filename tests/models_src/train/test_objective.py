@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch.utils.data import default_collate
 
-from models_src.config import build_model
+from models_src.build import build_model
 from models_src.geometry.projective import backproject
 from models_src.geometry.se3 import se3_exp_act
 from models_src.losses.config import LossConfig

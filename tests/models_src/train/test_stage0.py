@@ -12,7 +12,7 @@ import torch
 from torch.utils.data import ConcatDataset, default_collate
 
 from emr_infer.synth.layouts import write_raw_tree
-from models_src.config import build_model
+from models_src.build import build_model
 from models_src.train.data import (ResumableSampler, build_dataset, sampler_for, set_epoch,
                                    targets_stage)
 from models_src.train.log import LOG_NAME, read_log

@@ -12,8 +12,8 @@ from torch.utils.data import default_collate
 
 from emr_infer.errors import EmrError
 from emr_infer.kitti.calib import write_calib_cam_to_cam
-from export.checkpoint import load_checkpoint
-from models_src.config import build_model
+from models_src.checkpoint import load_checkpoint
+from models_src.build import build_model
 from models_src.train.data import build_dataset
 from models_src.train.log import LOG_NAME, read_log
 from models_src.train.objective import TENSOR_KEYS, TrainingObjective

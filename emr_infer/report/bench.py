@@ -1,7 +1,8 @@
 """``emr bench``: latency, throughput, start-up time and memory of the onnxruntime path, against
 torch eager on the same weights.
 
-Every measurement runs in a fresh interpreter (:mod:`emr_infer.bench_workers`), so peak RSS
+Every measurement runs in a fresh interpreter (:mod:`emr_infer.report.bench_workers` for
+onnxruntime, :mod:`export.bench_workers` for torch and the export), so peak RSS
 (``resource.getrusage``) belongs to one backend alone, and torch is imported only by the torch
 and export workers: this module, and ``emr bench`` without a torch source, never import it.
 
@@ -112,15 +113,21 @@ def parse_size(text: str) -> tuple[int, int]:
     return width, height
 
 
+#: The module each worker runs in (``python -m MODULE KIND SPEC_JSON``). The torch side lives
+#: on the export floor and is only ever started as a subprocess: this package never imports it.
+WORKER_MODULES = {"onnxruntime": "emr_infer.report.bench_workers", "torch": "export.bench_workers",
+                  "export": "export.bench_workers"}
+
+
 def run_worker(kind: str, spec: BenchSpec, timeout_s: float | None = None) -> dict:
     """Run one worker in a fresh interpreter and return its JSON result.
 
     Raises:
         EmrError: the worker's own one-line error, or its last stderr line when it crashed.
     """
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(Path(__file__).resolve().parents[2])
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
-    command = [sys.executable, "-m", "emr_infer.bench_workers", kind, json.dumps(asdict(spec))]
+    command = [sys.executable, "-m", WORKER_MODULES[kind], kind, json.dumps(asdict(spec))]
     try:
         done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=timeout_s)
     except subprocess.TimeoutExpired:
@@ -211,7 +218,7 @@ def run_bench(request: BenchRequest, note: Callable[[str], None] = lambda messag
         EmrError: conflicting options, a missing file, torch absent for a torch source, or a
             worker's own error (a model of another size or N than asked, ...).
     """
-    from emr_infer.predictor import resolve_model_path
+    from emr_infer.runtime.predictor import resolve_model_path
 
     _check_request(request)
     common = {"runs": request.runs, "warmup": request.warmup, "threads": request.threads or default_threads()}

@@ -40,7 +40,7 @@ from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.errors import EmrError
 from emr_infer.geometry.camera import Intrinsics
 from emr_infer.geometry.se3 import chain_trajectory
-from emr_infer.images import FramePair, ImageConversionWarning, PairSpec, load_image
+from emr_infer.runtime.images import FramePair, ImageConversionWarning, PairSpec, load_image
 from emr_infer.kitti import png
 from emr_infer.kitti.datasets import KittiOdometry, KittiRaw, RawFrame, SceneFlow2015
 from emr_infer.kitti.evaluate import OdometryEvaluation, SceneFlowEvaluation, gt_shape, select_ids, noc_key
@@ -50,7 +50,7 @@ from emr_infer.kitti.splits import read_split_list
 from emr_infer.metrics.depth import eigen_depth_metrics
 from emr_infer.metrics.odometry import evaluate_odometry, pool_odometry
 from emr_infer.metrics.sceneflow import SceneFlowAccumulator
-from emr_infer.predictor import Prediction, Predictor
+from emr_infer.runtime.predictor import Prediction, Predictor
 
 Progress = Callable[[int, int], None]
 

@@ -9,9 +9,9 @@ import sys
 import pytest
 from click.testing import CliRunner
 
-from emr_infer.bench import BenchSpec, parse_size
-from emr_infer.bench_workers import _module_path, profile_stages, time_calls, timing_stats
 from emr_infer.cli import main
+from emr_infer.report.bench import BenchSpec, parse_size
+from emr_infer.report.bench_workers import _module_path, profile_stages, time_calls, timing_stats
 from tests.emr_infer.cli.test_eval_cli import TORCH_FREE
 
 REQUIRED_KEYS = ("backend", "model", "size", "iters", "threads", "median_ms", "p90_ms", "peak_rss_mb", "startup_s")
@@ -110,7 +110,8 @@ def test_bench_without_a_torch_source_never_imports_torch(fixture_model):
 
 def test_onnxruntime_worker_never_imports_torch(fixture_model):
     spec = BenchSpec(model=str(fixture_model), runs=1, threads=1)
-    code = ("import sys\nfrom emr_infer.bench import BenchSpec\nfrom emr_infer.bench_workers import onnxruntime_worker\n"
+    code = ("import sys\nfrom emr_infer.report.bench import BenchSpec\n"
+            "from emr_infer.report.bench_workers import onnxruntime_worker\n"
             f"onnxruntime_worker(BenchSpec(**{spec.__dict__!r}))\nprint('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.stdout.strip().splitlines()[-1] == "False", out.stdout + out.stderr

@@ -8,7 +8,7 @@ A checkpoint is a ``torch.save`` of a plain dict (loadable with ``weights_only=T
      "training": {...} or None}                      # data, steps, losses; None = untrained
 
 :func:`load_checkpoint` rebuilds exactly that network with
-:func:`models_src.config.build_model`. Saving is atomic (temporary file + ``os.replace``).
+:func:`models_src.build.build_model`. Saving is atomic (temporary file + ``os.replace``).
 """
 
 from __future__ import annotations
@@ -25,7 +25,8 @@ from torch import nn
 
 from emr_infer.errors import EmrError
 from emr_infer.atomic import atomic_write_bytes
-from models_src.config import ModelConfig, build_model, config_from_dict, to_dict
+from models_src.build import build_model
+from models_src.config import ModelConfig, config_from_dict, to_dict
 
 CHECKPOINT_FORMAT = "emr.checkpoint"
 CHECKPOINT_VERSION = 1

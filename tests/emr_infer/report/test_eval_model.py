@@ -1,4 +1,4 @@
-"""``emr eval kitti --model`` and :mod:`emr_infer.evaluate_model` on the TEST FIXTURE model.
+"""``emr eval kitti --model`` and :mod:`emr_infer.report.evaluate_model` on the TEST FIXTURE model.
 
 The fixture's predictions are known in closed form (``fixture_trees.expected_motion``), so fake
 trees whose GT is that prediction plus planted errors have exact, hand-countable scores.
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from emr_infer.errors import EmrError
-from emr_infer.evaluate_model import evaluate_sceneflow_model
+from emr_infer.report.evaluate_model import evaluate_sceneflow_model
 from emr_infer.geometry.se3 import chain_trajectory
 from emr_infer.kitti import png
 from emr_infer.kitti.evaluate import evaluate_sceneflow_dir
@@ -20,8 +20,9 @@ from emr_infer.kitti.poses import read_poses
 from tests.cli_checks import assert_user_error
 from tests.emr_infer.cli.test_eval_cli import run, run_json
 
-from .conftest import DEPTH_PER_BASELINE, FIXTURE_WH, fixture_transform
-from .fixture_trees import RAW_DRIVE, expected_motion, write_odometry_sequence, write_raw_drive, write_sceneflow_frames
+from tests.emr_infer.conftest import DEPTH_PER_BASELINE, FIXTURE_WH, fixture_transform
+from tests.emr_infer.fixture_trees import (RAW_DRIVE, expected_motion, write_odometry_sequence, write_raw_drive,
+                                          write_sceneflow_frames)
 
 W, H = FIXTURE_WH
 OCC_PIXELS = (H - 1) * W  # row 0 has no GT
@@ -251,7 +252,8 @@ def test_untrained_compact_export_end_to_end(tmp_path):
     only (finite scores in range, valid rigid poses); the numbers mean nothing."""
     torch = pytest.importorskip("torch")
     from export.onnx_export import export_onnx
-    from models_src.config import build_model, preset
+    from models_src.build import build_model
+    from models_src.config import preset
 
     torch.manual_seed(0)
     model = export_onnx(build_model(preset("compact")), tmp_path / "compact_untrained.onnx", iters=1, size_wh=(128, 64))

@@ -17,7 +17,7 @@ from emr_infer.geometry.motion import MotionFields, motion_from_se3_field
 from emr_infer.kitti.calib import OdometryCalib, write_calib_cam_to_cam, write_odometry_calib
 from emr_infer.kitti.poses import write_poses
 
-from .conftest import DEPTH_PER_BASELINE, FIXTURE_WH, fixture_transform
+from tests.emr_infer.conftest import DEPTH_PER_BASELINE, FIXTURE_WH, fixture_transform
 
 K_FIXTURE = Intrinsics(300.0, 300.0, 159.5, 47.5)
 BASELINE = 0.54

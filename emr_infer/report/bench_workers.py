@@ -1,21 +1,18 @@
-"""The workers of ``emr bench``, each run in its own interpreter by :func:`emr_infer.bench.run_worker`.
+"""The onnxruntime worker of ``emr bench`` and what every worker shares (timing, inputs, the
+one-line JSON protocol), run in its own interpreter by :func:`emr_infer.report.bench.run_worker`.
 
-``python -m emr_infer.bench_workers KIND SPEC_JSON`` measures one backend (or exports a model)
-and prints one JSON line: the result, or ``{"error": ...}`` with exit code 2 for an
-:class:`~emr_infer.errors.EmrError`. Only the ``torch`` and ``export`` workers import torch
-(and ``export``/``models_src``), inside their functions.
+``python -m emr_infer.report.bench_workers onnxruntime SPEC_JSON`` measures the runtime and
+prints one JSON line: the result, or ``{"error": ...}`` with exit code 2 for an
+:class:`~emr_infer.errors.EmrError`. The torch-side workers (``torch``, ``export``) live in
+:mod:`export.bench_workers` and speak the same protocol (:func:`worker_main`).
 
-- ``onnxruntime``: opens the :class:`~emr_infer.predictor.Predictor` twice, first with an empty
-  optimised-graph cache (``startup_s``, cold: hashing, optimising, saving), then from the saved
-  graph (``startup_cached_s``); times ``warmup`` + ``runs`` graph runs at the model size;
-  optionally profiles two runs (``enable_profiling``) and sums kernel time per stage.
-- ``torch``: loads the checkpoint (``startup_s``) and times :class:`export.wrapper.ContractWrapper`
-  (the module the graph is traced from) under ``torch.inference_mode`` on the same inputs.
-- ``export``: exports a checkpoint, or a randomly initialised preset saved as a checkpoint
-  (labelled untrained), so that both backends run the same weights.
+- ``onnxruntime``: opens the :class:`~emr_infer.runtime.predictor.Predictor` twice, first with
+  an empty optimised-graph cache (``startup_s``, cold: hashing, optimising, saving), then from
+  the saved graph (``startup_cached_s``); times ``warmup`` + ``runs`` graph runs at the model
+  size; optionally profiles two runs (``enable_profiling``) and sums kernel time per stage.
 
-Inputs are one fixed random pair at the model size with the KITTI-like default intrinsics and
-a 0.54 m baseline.
+Inputs are one fixed random pair at the model size (:func:`bench_inputs`) with the KITTI-like
+default intrinsics and a 0.54 m baseline.
 """
 
 from __future__ import annotations
@@ -34,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from emr_infer.bench import TORCH_MISSING, BenchRow, BenchSpec
 from emr_infer.conventions import KITTI_BASELINE as BASELINE
 from emr_infer.errors import EmrError
+from emr_infer.report.bench import BenchRow, BenchSpec
 
 
 def peak_rss_mb() -> float:
@@ -132,7 +129,8 @@ def profile_stages(profile_path: str | os.PathLike, runs: int) -> tuple[dict[str
     return tuple({"stage": s, "ms": ms, "share": ms / whole} for s, ms in sorted(totals.items(), key=lambda kv: -kv[1]))
 
 
-def _versions() -> dict[str, str]:
+def versions() -> dict[str, str]:
+    """Versions of the interpreter, numpy and onnxruntime, and the machine, for a row."""
     import onnxruntime
 
     return {"python": platform.python_version(), "numpy": np.__version__, "onnxruntime": onnxruntime.__version__,
@@ -161,7 +159,7 @@ def _open_twice(spec: BenchSpec):
     Returns:
         (the second Predictor, cold start-up seconds, cached start-up seconds).
     """
-    from emr_infer.predictor import Predictor
+    from emr_infer.runtime.predictor import Predictor
 
     with tempfile.TemporaryDirectory(prefix="emr-bench-cache-") as cache:
         os.environ["EMR_CACHE_DIR"] = cache
@@ -186,7 +184,7 @@ def _check_model(spec: BenchSpec, info) -> None:
 
 def onnxruntime_worker(spec: BenchSpec) -> BenchRow:
     """Measure the onnxruntime Predictor (see the module docstring)."""
-    from emr_infer.predictor import default_intrinsics
+    from emr_infer.runtime.predictor import default_intrinsics
 
     predictor, cold, cached = _open_twice(spec)
     info = predictor.info
@@ -203,71 +201,15 @@ def onnxruntime_worker(spec: BenchSpec) -> BenchRow:
                     iters=info.iters, threads=spec.threads, **timing_stats(times, first), startup_s=cold,
                     startup_cached_s=cached, peak_rss_mb=peak_rss_mb(), model_mb=info.path.stat().st_size / 2**20,
                     runs=spec.runs, training=info.training, providers=tuple(predictor.providers),
-                    versions=_versions(), stages=stages)
+                    versions=versions(), stages=stages)
 
 
-def _import_torch():
-    try:
-        import torch
-    except ImportError:
-        raise EmrError(TORCH_MISSING) from None
-    return torch
+WORKERS: dict[str, Callable[[BenchSpec], object]] = {"onnxruntime": onnxruntime_worker}
 
 
-def torch_worker(spec: BenchSpec) -> BenchRow:
-    """Measure torch eager on the checkpoint's weights (see the module docstring)."""
-    torch = _import_torch()
-    torch.set_num_threads(spec.threads)
-    start = time.perf_counter()
-    from export.checkpoint import load_checkpoint
-    from export.wrapper import ContractWrapper
-
-    model, _config, training = load_checkpoint(spec.checkpoint)
-    wrapper = ContractWrapper(model.eval(), spec.iters).eval()
-    startup = time.perf_counter() - start
-    from emr_infer.predictor import default_intrinsics
-
-    image1, image2 = (torch.from_numpy(x) for x in bench_inputs(spec.size_wh))
-    intrinsics = torch.from_numpy(default_intrinsics(*spec.size_wh).as_array().astype(np.float32)[None])
-    baseline = torch.tensor([BASELINE])
-    with torch.inference_mode():
-        first, times = time_calls(lambda: wrapper(image1, image2, intrinsics, baseline), spec.warmup, spec.runs)
-    return BenchRow(backend="torch", model=spec.model, size=f"{spec.size_wh[0]}x{spec.size_wh[1]}", iters=spec.iters,
-                    threads=spec.threads, **timing_stats(times, first), startup_s=startup, startup_cached_s=None,
-                    peak_rss_mb=peak_rss_mb(), model_mb=None, runs=spec.runs,
-                    training="untrained" if training is None else training,
-                    versions={**_versions(), "torch": torch.__version__})
-
-
-def export_worker(spec: BenchSpec) -> dict[str, str]:
-    """Export ``spec.checkpoint`` (or a random ``spec.preset``, saved as a checkpoint) to ONNX.
-
-    Returns:
-        {"model": ONNX path, "checkpoint": checkpoint path} under ``spec.out_dir``.
-    """
-    torch = _import_torch()
-    from export.onnx_export import export_onnx
-
-    out = Path(spec.out_dir)
-    checkpoint = spec.checkpoint
-    if checkpoint is None:
-        from export.checkpoint import save_checkpoint
-        from models_src.config import build_model, preset
-
-        torch.manual_seed(spec.seed)
-        checkpoint = str(save_checkpoint(out / f"{spec.preset}_untrained_seed{spec.seed}.pt",
-                                         build_model(preset(spec.preset))))
-    name = f"{Path(checkpoint).stem}_{spec.size_wh[0]}x{spec.size_wh[1]}_n{spec.iters}.onnx"
-    model = export_onnx(checkpoint, out / name, iters=spec.iters, size_wh=tuple(spec.size_wh))
-    return {"model": str(model), "checkpoint": checkpoint}
-
-
-WORKERS: dict[str, Callable[[BenchSpec], object]] = {
-    "onnxruntime": onnxruntime_worker, "torch": torch_worker, "export": export_worker}
-
-
-def _worker_main(argv: list[str]) -> int:
-    """``python -m emr_infer.bench_workers KIND SPEC_JSON``: print one JSON line (result or error)."""
+def worker_main(workers: dict[str, Callable[[BenchSpec], object]], argv: list[str]) -> int:
+    """``python -m MODULE KIND SPEC_JSON`` for a module of ``workers``: print one JSON line
+    (the result, or ``{"error": ...}`` with exit code 2 for an :class:`EmrError`)."""
     kind, data = argv
     payload = json.loads(data)
     if payload.get("size_wh") is not None:
@@ -275,7 +217,7 @@ def _worker_main(argv: list[str]) -> int:
     if payload.get("providers") is not None:
         payload["providers"] = tuple(payload["providers"])
     try:
-        result = WORKERS[kind](BenchSpec(**payload))
+        result = workers[kind](BenchSpec(**payload))
     except EmrError as err:
         print(json.dumps({"error": str(err)}))
         return 2
@@ -284,4 +226,4 @@ def _worker_main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(_worker_main(sys.argv[1:]))
+    sys.exit(worker_main(WORKERS, sys.argv[1:]))

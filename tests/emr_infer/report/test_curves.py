@@ -9,8 +9,8 @@ import pytest
 from click.testing import CliRunner
 
 from emr_infer.cli import main
-from emr_infer.curves import (PALETTE, Curves, default_terms, draw_curves, faint, moving_average, stage_average,
-                              read_curves, summarize)
+from emr_infer.report.curves import (PALETTE, Curves, default_terms, draw_curves, faint, moving_average, stage_average,
+                                     read_curves, summarize)
 from emr_infer.errors import EmrError
 from tests.cli_checks import assert_user_error
 

@@ -1,9 +1,9 @@
 """The onnxruntime predictor: two frames of any size in, every contract output at that size out.
 
-``Predictor(model)`` opens one session (see :mod:`emr_infer.session`) and reuses it across
+``Predictor(model)`` opens one session (see :mod:`emr_infer.runtime.session`) and reuses it across
 calls. ``predict`` resizes the frames to the model's fixed input size, scales the intrinsics
 with the exact half-pixel rule (:meth:`Intrinsics.resize`), runs the graph and resizes every
-output back with the unit rules of :mod:`emr_infer.resize`. The maths lives in
+output back with the unit rules of :mod:`emr_infer.runtime.resize`. The maths lives in
 :mod:`emr_infer.geometry`; this module only moves arrays.
 """
 
@@ -21,12 +21,12 @@ from emr_infer.contract import OUTPUT_NAMES, OUTPUTS
 from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.errors import EmrError
 from emr_infer.geometry.camera import Intrinsics
-from emr_infer.images import load_image
-from emr_infer.resize import resize_image, resize_outputs
-from emr_infer.session import ModelInfo, file_sha256, open_session, read_model_info, resolve_providers
+from emr_infer.runtime.images import load_image
+from emr_infer.runtime.resize import resize_image, resize_outputs
+from emr_infer.runtime.session import ModelInfo, file_sha256, open_session, read_model_info, resolve_providers
 
 #: Folder of the models shipped with the package; ``--model NAME`` picks ``NAME.onnx`` here.
-BUNDLED_DIR = Path(__file__).parent / "assets" / "models"
+BUNDLED_DIR = Path(__file__).parents[1] / "assets" / "models"
 #: The model used when none is named (the trained compact model, N = 12; see MODEL.md).
 DEFAULT_MODEL = BUNDLED_DIR / "emr_compact_n12.onnx"
 #: Smallest frame (W, H) accepted.

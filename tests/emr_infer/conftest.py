@@ -140,7 +140,7 @@ def fixture_model(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def predictor(fixture_model, tmp_path_factory):
     """A Predictor on the fixture model (one thread)."""
-    from emr_infer.predictor import Predictor
+    from emr_infer.runtime.predictor import Predictor
 
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("EMR_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "emr-cache"))

@@ -17,13 +17,14 @@ from emr_infer.errors import EmrError
 from emr_infer.kitti import png
 from emr_infer.kitti.calib import read_calib_cam_to_cam
 from emr_infer.kitti.poses import read_poses
-from emr_infer.model_card import (CardResult, PREDICTORS, build_card, dis_flow, ego_errors, evaluate_real_disparity,
-                                  evaluate_real_drift, evaluate_real_flow, evaluate_real_odometry, evaluate_synthetic,
-                                  to_markdown, trajectory_drift)
+from emr_infer.report.card_scores import dis_flow, ego_errors, trajectory_drift
+from emr_infer.report.card_sets import (evaluate_real_disparity, evaluate_real_drift, evaluate_real_flow,
+                                        evaluate_real_odometry, evaluate_synthetic)
+from emr_infer.report.model_card import PREDICTORS, CardResult, build_card, to_markdown
 from emr_infer.synth.exact import read_exact
 from emr_infer.synth.layouts import write_scene_flow_tree
 
-from .conftest import DEPTH_PER_BASELINE, FIXTURE_WH, TRANSLATION
+from tests.emr_infer.conftest import DEPTH_PER_BASELINE, FIXTURE_WH, TRANSLATION
 
 SAMPLES = Path(__file__).resolve().parents[3] / "samples" / "kitti"
 B = 0.54
