@@ -1,7 +1,7 @@
 """The contract between an exported ONNX model and the runtime (names, shapes, units, metadata).
 
-Written once here; ``export/`` writes models that satisfy it and :class:`emr_infer.runtime.predictor.
-Predictor` refuses models that do not. All tensors are float32 with batch size 1 at the
+Written once here; ``export/`` writes models that satisfy it and
+:class:`emr_infer.runtime.predictor.Predictor` refuses models that do not. All tensors are float32 with batch size 1 at the
 model's fixed input size (H, W).
 
 Inputs:

@@ -1,9 +1,9 @@
 """Graph feeds for parity checks and calibration: random, real and synthetic frame pairs.
 
 A feed is the dict of :data:`emr_infer.contract.INPUTS` -> float32 arrays at the model size
-(batch 1), exactly what :class:`emr_infer.runtime.predictor.Predictor` hands onnxruntime: frames are
-resized with :func:`emr_infer.runtime.resize.resize_image` and intrinsics with the half-pixel rule of
-:meth:`emr_infer.geometry.camera.Intrinsics.resize`.
+(batch 1), exactly what :class:`emr_infer.runtime.predictor.Predictor` hands onnxruntime:
+frames are resized with :func:`emr_infer.runtime.resize.resize_image` and intrinsics with the
+half-pixel rule of :meth:`emr_infer.geometry.camera.Intrinsics.resize`.
 """
 
 from __future__ import annotations

@@ -110,7 +110,8 @@ class EMROutput(NamedTuple):
         disparity1, disparity2: (B, H, W) pixels at the input resolution, d = fx * B / depth,
             each on its own frame's pixels. Note: the ONNX contract's ``disparity2`` is a
             different quantity (frame-2 disparity of the point seen at a frame-1 pixel, KITTI's
-            ``disp_1``); :mod:`models_src.contract_wrapper` derives it from ``depth1 + depth_change``.
+            ``disp_1``); :mod:`models_src.contract_wrapper` derives it from
+            ``depth1 + depth_change``.
         se3_field ... scene_flow: the image1 -> image2 :class:`MotionEstimate` fields.
         iterations: per-iteration estimates (train mode), else ().
         depth_volumes: train mode: (frame 1, frame 2) :class:`DepthVolumes` (bin logits and

@@ -4,9 +4,9 @@
 Sets (the ``<set>`` part of the keys):
 
 - ``synthetic``: a KITTI Scene Flow 2015 tree (``emr synth`` layout; by default rendered into a
-  temporary folder from the held-out seed :data:`SYNTH_SEED`). D1/D2/Fl/SF percentages through
-  :func:`emr_infer.report.evaluate_model.evaluate_sceneflow_model` (occ GT), and the ego-motion against
-  the exact ``training/emr_exact/XXXXXX.npz`` ``T_ego`` (when every pair has one).
+  temporary folder from the held-out seed :data:`SYNTH_SEED`). D1/D2/Fl/SF percentages
+  through :func:`emr_infer.report.evaluate_model.evaluate_sceneflow_model` (occ GT), and the
+  ego-motion against the exact ``training/emr_exact/XXXXXX.npz`` ``T_ego`` (when every pair has one).
 - ``kitti_000000``: Fl-all and EPE of the real pair 000000 against its flow GT, whose type (noc or
   occ) the source does not state.
 - ``kitti_000046``: D1-all of the real frame 000046 against ``disp_occ_0``; the samples hold no
@@ -18,8 +18,8 @@ Sets (the ``<set>`` part of the keys):
   unchanged, as the published protocols do.
 - ``kitti_odom01``: ego-motion of the 50 consecutive pairs of sequence 01 frames 0-50, left grey
   camera ``image_0`` (converted to RGB), intrinsics and baseline of camera 0 in its
-  ``calib.txt``, run by :func:`emr_infer.report.evaluate_model.sequence_trajectory` (T_ego chained by
-  :func:`~emr_infer.geometry.se3.chain_trajectory` from the identity), scored against
+  ``calib.txt``, run by :func:`emr_infer.report.evaluate_model.sequence_trajectory` (T_ego
+  chained by :func:`~emr_infer.geometry.se3.chain_trajectory` from the identity), scored against
   ``poses/01.txt`` rows 0-50: the per-pair errors, and the drift at the last frame, with both
   trajectories relative to their first frame: the position error ``|p_pred - p_gt|`` in metres
   and in percent of the GT path length over the frames (:func:`trajectory_distances`), and the
@@ -194,7 +194,8 @@ def _odometry_summary(prefix: str, gt_poses: np.ndarray, pred: np.ndarray) -> di
 
 
 def evaluate_real_drift(predictor: Predictor, samples: Path, frames: int = DRIFT_FRAMES) -> dict[str, float]:
-    """Ego-motion and drift on sequence 01 frames ``0..frames-1``, grey camera 0 (``kitti_odom01.*``).
+    """Ego-motion and drift on sequence 01 frames ``0..frames-1``, grey camera 0
+    (``kitti_odom01.*``).
 
     Args:
         predictor: the model.

@@ -37,9 +37,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from emr_infer.metrics.sceneflow import METRICS, REGIONS
-from emr_infer.report.card_sets import (DRIFT_FRAMES, ODOMETRY_FRAMES, SYNTH_COUNT, SYNTH_SEED, SYNTH_SIZE,
-                                        evaluate_real_disparity, evaluate_real_drift, evaluate_real_flow,
-                                        evaluate_real_odometry, evaluate_synthetic, resolve_samples)
+from emr_infer.report.card_sets import (DRIFT_FRAMES, ODOMETRY_FRAMES, SYNTH_COUNT, SYNTH_SEED,
+                                        SYNTH_SIZE, evaluate_real_disparity, evaluate_real_drift,
+                                        evaluate_real_flow, evaluate_real_odometry,
+                                        evaluate_synthetic, resolve_samples)
 from emr_infer.runtime.predictor import Predictor
 from emr_infer.synth.layouts import write_scene_flow_tree
 

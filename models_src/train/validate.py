@@ -1,11 +1,11 @@
 """Validation pass: the model on a KITTI Scene Flow 2015 style tree, scored D1/D2/Fl/SF.
 
 Every image with ``occ`` ground truth goes through the same steps as the runtime: the frames
-are resized to the model size (``emr_infer.runtime.resize.resize_image``), intrinsics follow the
-half-pixel rule, the model runs through the export contract (``models_src.contract_wrapper``, so D2 is the
-frame-2 disparity registered to frame 1), and the outputs go back to the GT size with the
-runtime's unit rules (``emr_infer.runtime.resize.resize_outputs``: flow u x W/w and v x H/h, disparity
-x W/w). Scores are the devkit's pooled ones (``emr_infer.metrics.sceneflow``).
+are resized to the model size (``emr_infer.runtime.resize.resize_image``), intrinsics follow
+the half-pixel rule, the model runs through the export contract
+(``models_src.contract_wrapper``, so D2 is the frame-2 disparity registered to frame 1), and the
+outputs go back to the GT size with the runtime's unit rules
+(``emr_infer.runtime.resize.resize_outputs``: flow u x W/w and v x H/h, disparity x W/w). Scores are the devkit's pooled ones (``emr_infer.metrics.sceneflow``).
 """
 
 from __future__ import annotations
