@@ -154,7 +154,7 @@ def test_checker_sees_lazy_relative_and_dynamic_imports(tmp_path, monkeypatch):
         "    import torch.nn\n"
         "    return importlib.import_module('export.cli')\n")
     (package / "b.py").write_text("from emr_infer.room import a\nthing = 1\n")
-    monkeypatch.setattr(__import__(__name__, fromlist=["ROOT"]), "ROOT", tmp_path)
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
     names = imported_names(package / "a.py")
     assert {"emr_infer.room", "emr_infer.room.b", "emr_infer.room.b.thing", "torch.nn",
             "export.cli"} <= names
