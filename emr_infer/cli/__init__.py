@@ -33,6 +33,7 @@ SUBCOMMANDS: dict[str, str] = {
 #: ``train-bench``; ``export``: ``export``) add their commands; pyproject.toml declares them,
 #: so this package never names, let alone imports, the torch side.
 PLUGIN_GROUP = "emr.commands"
+CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"]}
 
 
 def plugin_commands() -> dict[str, str]:
@@ -62,9 +63,14 @@ class LazyGroup(click.Group):
         super().__init__(*args, **kwargs)
         self._lazy = lazy
         self._plugins = plugins
+        self._found: dict[str, str] | None = None  # the entry points, read once
 
     def _table(self) -> dict[str, str]:
-        return {**plugin_commands(), **self._lazy} if self._plugins else self._lazy
+        if not self._plugins:
+            return self._lazy
+        if self._found is None:
+            self._found = plugin_commands()
+        return {**self._found, **self._lazy}
 
     def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted(set(super().list_commands(ctx)) | set(self._table()))
@@ -95,8 +101,7 @@ class LazyGroup(click.Group):
                 signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
 
-@click.group(cls=LazyGroup, lazy=SUBCOMMANDS, plugins=True,
-             context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=LazyGroup, lazy=SUBCOMMANDS, plugins=True, context_settings=CONTEXT_SETTINGS)
 @click.version_option(package_name="emr")
 def main() -> None:
     """emr: self-supervised monocular scene flow (EMR-MSF)."""
@@ -106,5 +111,5 @@ def standalone(command: click.Command) -> None:
     """Run ``command`` as ``emr NAME`` runs it (the same one-line errors, signals and exit
     codes), for ``python -m`` from a source checkout, where no entry point is installed."""
     group = LazyGroup(name="emr", lazy={}, commands={command.name: command},
-                      context_settings={"help_option_names": ["-h", "--help"]})
+                      context_settings=CONTEXT_SETTINGS)
     group.main(args=[command.name, *sys.argv[1:]], prog_name="emr")
