@@ -13,6 +13,11 @@ in order, with exact intrinsics (pixel centres on integers, DESIGN.md section 0)
 4. Colour (p = 0.5), one draw for all four images: ``clip(I^gamma * brightness * colour_c, 0,
    1)`` with gamma U(0.8, 1.2), brightness U(0.5, 2), per-channel colour U(0.8, 1.2)
    (self-mono-sf's ranges).
+   Grey (p = ``grey_p``, 0 by default), after the colour: all four images become the grey
+   camera's picture of the scene, ``Y = 0.299 R + 0.587 G + 0.114 B`` (ITU-R BT.601, as
+   OpenCV's ``COLOR_RGB2GRAY``) in all three channels, which is what the runtime makes of a
+   grey frame (KITTI odometry's ``image_0``/``image_1``). The draw is taken only when
+   ``grey_p > 0``, so runs without it keep their random streams.
 5. Crop ``crop_wh`` (640x192 paper, 320x96 compact: 10 % off each side on average) at a random
    offset (x0, y0): ``Intrinsics.crop(x0, y0)``. The uncropped (resized, flipped, coloured)
    images are kept for full-image warping, with the offset.
@@ -47,11 +52,12 @@ class AugmentConfig:
     gamma: tuple[float, float] = (0.8, 1.2)
     brightness: tuple[float, float] = (0.5, 2.0)
     colour: tuple[float, float] = (0.8, 1.2)
+    grey_p: float = 0.0
 
     def __post_init__(self) -> None:
         if any(c > r or c < 1 for c, r in zip(self.crop_wh, self.resize_wh)):
             raise ValueError(f"crop {self.crop_wh} must fit in the resized size {self.resize_wh}")
-        for name in ("flip_p", "time_swap_p", "colour_p"):
+        for name in ("flip_p", "time_swap_p", "colour_p", "grey_p"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
 
@@ -73,6 +79,7 @@ class AugmentParams:
     flip: bool = False
     time_swap: bool = False
     colour: ColourJitter | None = field(default=None)
+    grey: bool = False
 
 
 def sample_params(cfg: AugmentConfig, rng: np.random.Generator) -> AugmentParams:
@@ -90,7 +97,8 @@ def sample_params(cfg: AugmentConfig, rng: np.random.Generator) -> AugmentParams
             brightness=float(rng.uniform(*cfg.brightness)),
             colour=tuple(float(c) for c in rng.uniform(*cfg.colour, size=3)),
         )
-    return AugmentParams(crop, flip, swap, colour)
+    grey = cfg.grey_p > 0 and bool(rng.random() < cfg.grey_p)
+    return AugmentParams(crop, flip, swap, colour, grey)
 
 
 def resize(image: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
@@ -109,6 +117,16 @@ def jitter_colour(image: np.ndarray, jitter: ColourJitter) -> np.ndarray:
     """``clip(image^gamma * brightness * colour, 0, 1)`` of an (H, W, 3) image in [0, 1]."""
     scale = np.asarray(jitter.colour, dtype=np.float32) * np.float32(jitter.brightness)
     return np.clip(np.power(image, np.float32(jitter.gamma)) * scale, 0.0, 1.0).astype(np.float32)
+
+
+#: Luma weights of R, G, B (ITU-R BT.601; OpenCV's ``COLOR_RGB2GRAY``).
+GREY_WEIGHTS = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """An (H, W, 3) RGB image as a grey camera's: its luma ``Y`` in all three channels."""
+    luma = image @ GREY_WEIGHTS
+    return np.repeat(luma[..., None], 3, axis=2).astype(np.float32)
 
 
 def _reorder(views: dict[str, np.ndarray | None], flip: bool, swap: bool) -> dict[str, np.ndarray | None]:
@@ -150,6 +168,8 @@ def augment(
     full = _reorder(full, params.flip, params.time_swap)
     if params.colour is not None:
         full = {k: None if v is None else jitter_colour(v, params.colour) for k, v in full.items()}
+    if params.grey:
+        full = {k: None if v is None else to_grey(v) for k, v in full.items()}
     x0, y0 = params.crop_xy
     w, h = cfg.crop_wh
     if not (0 <= x0 <= cfg.resize_wh[0] - w and 0 <= y0 <= cfg.resize_wh[1] - h):

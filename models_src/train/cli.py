@@ -151,7 +151,7 @@ def build_config(options: dict[str, Any]):
         real_frames=tuple(options["real_frames"]), val_root=options["val_data"],
         real_intrinsics=(intrinsics[0] if len(intrinsics) == 1 else tuple(intrinsics)) or None,
         real_camera_heights=tuple(options["real_camera_height"]),
-        dense_targets=options["dense_targets"])
+        dense_targets=options["dense_targets"], grey_p=options["grey_p"] or 0.0)
     if options["workers"] is not None:
         data = dataclasses.replace(data, workers=options["workers"])
     sizes = {field: parse_size(options[key], f"--{key}")
@@ -241,6 +241,9 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
 @click.option("--dense-targets", is_flag=True,
               help="Stages 1-2: supervised samples keep their targets (augmented as in stage 0: "
                    "no time swap, a flip mirrors them monocularly) instead of dropping them.")
+@click.option("--grey-p", type=click.FloatRange(0, 1),
+              help="Probability that a sample's images are turned grey, as a grey camera's "
+                   "frames (luma in all three channels; default 0).")
 @click.option("--batch-size", type=click.IntRange(min=1), help="Samples per step per process.")
 @click.option("--iters", type=click.IntRange(min=1), help="Refinement iterations N (default 12).")
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), help="Base learning rate (1e-4).")

@@ -74,6 +74,8 @@ class DataConfig:
         dense_targets: supervised samples keep their targets in every stage, augmented as in
             stage 0 (no time swap; a flip mirrors them monocularly), instead of losing them to
             every flip or time swap in stages 1-2.
+        grey_p: the probability that a sample's four images are turned grey (a grey camera's
+            frames, :mod:`models_src.data.augment` step 4); 0 = never.
     """
 
     raw_root: str | None = None
@@ -90,6 +92,7 @@ class DataConfig:
     real_ratio: float | None = None
     real_camera_heights: tuple[float, ...] = ()
     dense_targets: bool = False
+    grey_p: float = 0.0
 
     def __post_init__(self) -> None:
         if any(c % 8 for c in self.crop_wh):
@@ -108,6 +111,8 @@ class DataConfig:
                 raise ValueError(f"real_ratio must lie in [0, 1], got {self.real_ratio}")
             if not (self.real_frames and self.raw_root):
                 raise ValueError("real_ratio mixes real_frames with raw_root: give both")
+        if not 0.0 <= self.grey_p <= 1.0:
+            raise ValueError(f"grey_p must lie in [0, 1], got {self.grey_p}")
         if self.exact_gt and self.raw_root is None:
             raise ValueError("exact_gt reads the ground truth of raw_root: give one")
         if self.real_camera_heights:

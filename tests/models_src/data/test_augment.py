@@ -10,6 +10,7 @@ from models_src.data.augment import (
     flip_intrinsics,
     jitter_colour,
     sample_params,
+    to_grey,
 )
 
 SRC_W, SRC_H = 50, 20
@@ -97,6 +98,52 @@ def test_colour_jitter_clips_to_the_unit_range():
     assert out.max() == 1.0
 
 
+def test_grey_is_the_luma_in_every_channel():
+    image = np.array([[[1.0, 0.0, 0.0], [0.2, 0.4, 0.6]]], np.float32)
+    # 0.299 * 0.2 + 0.587 * 0.4 + 0.114 * 0.6 = 0.0598 + 0.2348 + 0.0684
+    assert to_grey(image) == pytest.approx(np.array([[[0.299] * 3, [0.363] * 3]]), abs=1e-6)
+    assert to_grey(image).dtype == np.float32
+
+
+def test_grey_turns_all_four_views_grey_after_the_colour():
+    jitter = ColourJitter(gamma=1.0, brightness=1.2, colour=(0.9, 1.0, 1.1))
+    coloured = augment(_views(), K0, AugmentParams((2, 1), colour=jitter), CFG)
+    grey = augment(_views(), K0, AugmentParams((2, 1), colour=jitter, grey=True), CFG)
+    for index in (0, 1):  # crops and full images
+        assert set(grey[index]) == {"left1", "left2", "right1", "right2"}
+        for name, image in grey[index].items():
+            np.testing.assert_allclose(image, to_grey(coloured[index][name]), rtol=1e-6)
+            assert np.array_equal(image[..., 0], image[..., 2])
+    assert grey[2:] == coloured[2:]  # intrinsics untouched
+    mono = augment(_views(stereo=False), K0, AugmentParams((0, 0), grey=True), CFG)
+    assert mono[0]["right1"] is None and mono[0]["right2"] is None
+
+
+def test_grey_draw_is_taken_only_when_it_can_happen():
+    never = AugmentConfig(**_sizes(), grey_p=0.0)
+    always = AugmentConfig(**_sizes(), grey_p=1.0)
+    assert not any(sample_params(never, np.random.default_rng(i)).grey for i in range(20))
+    assert all(sample_params(always, np.random.default_rng(i)).grey for i in range(20))
+    # grey_p = 0 draws what the augmentation drew before grey existed: the stream after it is the
+    # one after the other draws alone; grey_p > 0 takes one more draw from it
+    rng_never, rng_some = np.random.default_rng(5), np.random.default_rng(5)
+    first = sample_params(never, rng_never)
+    second = sample_params(AugmentConfig(**_sizes(), grey_p=0.3), rng_some)
+    assert (first.crop_xy, first.flip, first.time_swap, first.colour) == \
+        (second.crop_xy, second.flip, second.time_swap, second.colour)
+    reference = np.random.default_rng(5)
+    reference.integers(0, 9), reference.integers(0, 5), reference.random(), reference.random()
+    if reference.random() < never.colour_p:
+        reference.uniform(0, 1), reference.uniform(0, 1), reference.uniform(0, 1, size=3)
+    after_never, after_some = rng_never.random(), rng_some.random()
+    assert after_never == reference.random()
+    assert after_some == reference.random()  # one draw further on
+
+
+def _sizes():
+    return {"resize_wh": CFG.resize_wh, "crop_wh": CFG.crop_wh}
+
+
 def test_sample_params_stay_in_their_ranges_and_repeat_with_the_seed():
     draws = [sample_params(CFG, np.random.default_rng([7, i])) for i in range(40)]
     assert all(0 <= p.crop_xy[0] <= 8 and 0 <= p.crop_xy[1] <= 4 for p in draws)
@@ -117,7 +164,8 @@ def test_paper_sizes_crop_ten_percent_off_each_side():
     assert (cfg.resize_wh[0] - cfg.crop_wh[0]) / 2 == 0.1 * cfg.resize_wh[0]
 
 
-@pytest.mark.parametrize("kwargs", [{"crop_wh": (50, 12)}, {"flip_p": 1.5}, {"crop_wh": (0, 12)}])
+@pytest.mark.parametrize("kwargs", [{"crop_wh": (50, 12)}, {"flip_p": 1.5}, {"crop_wh": (0, 12)},
+                                    {"grey_p": -0.1}])
 def test_bad_config_raises(kwargs):
     with pytest.raises(ValueError):
         AugmentConfig(resize_wh=(40, 16), **{"crop_wh": (32, 12), **kwargs})

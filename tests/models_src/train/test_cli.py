@@ -177,6 +177,14 @@ def test_camera_heights_and_dense_targets_reach_the_data_config(raw_root):
                               "--real-intrinsics", "1,1,1,1", "--real-camera-height", "1.65"))
 
 
+def test_grey_p_reaches_the_data_config_and_the_augmentation(raw_root):
+    config = build_config(_options("--data", str(raw_root), "--grey-p", "0.2"))
+    assert config.data.grey_p == 0.2
+    assert build_config(_options("--data", str(raw_root))).data.grey_p == 0.0
+    from models_src.train.data import build_dataset
+    assert build_dataset(config.data, seed=0).augment.grey_p == 0.2
+
+
 def test_disp_ref_width_reaches_the_model_config(raw_root):
     config = build_config(_options("--data", str(raw_root), "--disp-ref-width", "1600"))
     assert config.model.depth.disp_ref_width == 1600

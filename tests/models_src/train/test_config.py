@@ -106,6 +106,12 @@ def test_json_round_trip_gives_the_same_config(name):
     assert from_dict(json.loads(json.dumps(to_dict(config)))) == config
 
 
+def test_a_config_saved_before_grey_p_existed_loads_without_grey():
+    data = to_dict(TrainConfig())
+    del data["data"]["grey_p"]
+    assert from_dict(data).data.grey_p == 0.0
+
+
 def test_from_dict_refuses_another_version():
     data = to_dict(TrainConfig())
     data["version"] = 99
@@ -133,6 +139,7 @@ def test_from_dict_refuses_unknown_keys():
                        real_ratio=1.5),
     lambda: DataConfig(real_frames=("/y", "/z"), real_intrinsics=((1, 1, 1, 1),)),
     lambda: DataConfig(real_frames=("/y",), real_intrinsics=(1, 1, 1)),
+    lambda: DataConfig(grey_p=1.5),
     lambda: ScheduleConfig(batch_size=0),
     lambda: ScheduleConfig(max_steps=0),
     lambda: ScheduleConfig(cycle_steps=1),
