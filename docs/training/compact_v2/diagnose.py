@@ -5,6 +5,13 @@
 - 000000: the mean flow error vector (a horizontal bias means a wrong yaw), the median flow of
   the model, of the card's DIS baseline and of the GT in six image regions, and the
   predicted ego-motion (translation, metres, and the rotation about each axis, degrees).
+- A grey camera's frames: the card's odometry 01 drift is scored on KITTI's grey camera
+  (``image_0``) and the training frames are colour, so the colour samples (odometry 00
+  frames 0-3 and 000000) are run once as they are and once through OpenCV's
+  ``COLOR_BGR2GRAY`` (saved as three equal channels, as the runtime reads a grey frame): the
+  ego-motion error per pair and Fl-all / EPE of both, with the card's camera and baseline
+  (camera 2 of the raw calibration matched to the width, KITTI's baseline), so the colour
+  lines repeat the card's.
 
 Usage: python docs/training/compact_v2/diagnose.py MODEL.onnx [--threads 1]
 """
@@ -13,18 +20,25 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from emr_infer.conventions import KITTI_BASELINE
+from emr_infer.geometry.se3 import relative_motions
 from emr_infer.kitti import png
 from emr_infer.kitti.calib import raw_calib_for_width
+from emr_infer.kitti.poses import read_poses
 from emr_infer.metrics.sceneflow import outliers
-from emr_infer.report.card_scores import dis_flow
+from emr_infer.report.card_scores import dis_flow, ego_errors
 from emr_infer.runtime.predictor import Predictor
 
-SAMPLES = Path(__file__).resolve().parents[3] / "samples/kitti/scene_flow_2015/training"
+KITTI = Path(__file__).resolve().parents[3] / "samples/kitti"
+SAMPLES = KITTI / "scene_flow_2015/training"
+#: Odometry 00 frames of the grey probe (the card's).
+ODOMETRY_FRAMES = 4
 ROWS = ((150, 250), (250, 376))
 COLUMNS = ((0, 400), (400, 800), (800, 1242))
 
@@ -32,6 +46,42 @@ COLUMNS = ((0, 400), (400, 800), (800, 1242))
 def d1_all(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> float:
     """KITTI's D1 outlier rate over ``valid``, percent."""
     return 100.0 * float(outliers(np.abs(pred - gt), gt)[valid].mean())
+
+
+def grey_copy(image: Path, folder: Path) -> Path:
+    """``image`` as a grey camera's frame (three equal channels) under ``folder``."""
+    grey = cv2.cvtColor(cv2.imread(str(image)), cv2.COLOR_BGR2GRAY)
+    out = folder / image.parent.name / image.name
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out), cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
+    return out
+
+
+def grey_probe(predictor: Predictor) -> None:
+    """The colour samples and the same frames turned grey (module docstring)."""
+    odometry = KITTI / "odometry"
+    frames = [odometry / f"sequences/00/image_2/{k:06d}.png" for k in range(ODOMETRY_FRAMES)]
+    gt = relative_motions(read_poses(odometry / "poses/00.txt")[:ODOMETRY_FRAMES])
+    pair = (SAMPLES / "image_2/000000_10.png", SAMPLES / "image_2/000000_11.png")
+    flow_gt, valid = png.read_flow_png(SAMPLES / "flow_gt_unknown_type/000000_10.png")
+    odometry_camera, scene_camera = (raw_calib_for_width(png.png_size(f)[0]).intrinsics(2)
+                                     for f in (frames[0], pair[0]))
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in ("colour", "grey"):
+            if name == "grey":
+                frames = [grey_copy(f, Path(tmp)) for f in frames]
+                pair = tuple(grey_copy(f, Path(tmp)) for f in pair)
+            ego = np.stack([predictor.predict(a, b, odometry_camera, KITTI_BASELINE).ego_motion
+                            for a, b in zip(frames, frames[1:])]).astype(np.float64)
+            t_pct, r_deg = ego_errors(ego, gt)
+            lengths = np.linalg.norm(ego[:, :3, 3], axis=1)
+            print(f"{name}: odometry 00 t err % {np.round(t_pct, 2).tolist()} (mean {t_pct.mean():.2f}),"
+                  f" r err deg mean {r_deg.mean():.3f}, |t| m {np.round(lengths, 3).tolist()}")
+            out = predictor.predict(*pair, scene_camera, KITTI_BASELINE)
+            error = np.linalg.norm(out.flow - flow_gt, axis=2)
+            fl_all = 100.0 * float(outliers(error, np.linalg.norm(flow_gt, axis=2))[valid].mean())
+            print(f"{name}: 000000 Fl-all {fl_all:.2f} %, EPE {error[valid].mean():.2f} px,"
+                  f" |t| {np.linalg.norm(out.ego_motion[:3, 3]):.3f} m")
 
 
 def main(argv: list[str]) -> None:
@@ -70,6 +120,7 @@ def main(argv: list[str]) -> None:
     rotation, _ = cv2.Rodrigues(pred.ego_motion[:3, :3].astype(np.float64))
     print(f"000000 T_ego: t {np.round(pred.ego_motion[:3, 3], 3)} m, rotation (x, y, z)"
           f" {np.round(np.degrees(rotation.ravel()), 2)} deg")
+    grey_probe(predictor)
 
 
 if __name__ == "__main__":
