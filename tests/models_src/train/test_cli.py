@@ -14,6 +14,7 @@ from emr_infer.cli import main
 from emr_infer.errors import EmrError
 from models_src.train.cli import (build_config, parse_duration, parse_epochs,
                                   parse_loss_settings, parse_size, parse_stages)
+from models_src.train.data import build_dataset
 from models_src.train.log import LOG_NAME, read_log
 from models_src.train.state import load_training_checkpoint
 from tests.models_src.train.fake_raw import make_textured_raw_tree
@@ -181,7 +182,6 @@ def test_grey_p_reaches_the_data_config_and_the_augmentation(raw_root):
     config = build_config(_options("--data", str(raw_root), "--grey-p", "0.2"))
     assert config.data.grey_p == 0.2
     assert build_config(_options("--data", str(raw_root))).data.grey_p == 0.0
-    from models_src.train.data import build_dataset
     assert build_dataset(config.data, seed=0).augment.grey_p == 0.2
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 
@@ -51,7 +52,7 @@ def test_float32_values_are_written_short_and_read_back_as_the_same_float32(tmp_
 
 
 def test_compact_floats_keeps_specials_and_every_float32_bit_for_bit():
-    assert compact_floats(float("inf")) == float("inf") and compact_floats(float("nan")) != 0
+    assert compact_floats(float("inf")) == float("inf") and math.isnan(compact_floats(float("nan")))
     scales = 10.0 ** np.linspace(-20, 20, 2000)
     values = (np.random.default_rng(0).standard_normal(2000) * scales).astype(np.float32)
     for value in values:
