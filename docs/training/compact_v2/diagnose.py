@@ -8,10 +8,9 @@
 - A grey camera's frames: the card's odometry 01 drift is scored on KITTI's grey camera
   (``image_0``) and the training frames are colour, so the colour samples (odometry 00
   frames 0-3 and 000000) are run once as they are and once through OpenCV's
-  ``COLOR_BGR2GRAY`` (saved as three equal channels, as the runtime reads a grey frame): the
-  ego-motion error per pair and Fl-all / EPE of both, with the card's camera and baseline
-  (camera 2 of the raw calibration matched to the width, KITTI's baseline), so the colour
-  lines repeat the card's.
+  ``COLOR_BGR2GRAY`` (saved as three equal channels, as the runtime reads a grey frame), and
+  scored by the card's own functions: the ego-motion error per pair and Fl-all / EPE of both,
+  so the colour line repeats the card's.
 
 Usage: python docs/training/compact_v2/diagnose.py MODEL.onnx [--threads 1]
 """
@@ -26,19 +25,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from emr_infer.conventions import KITTI_BASELINE
-from emr_infer.geometry.se3 import relative_motions
 from emr_infer.kitti import png
 from emr_infer.kitti.calib import raw_calib_for_width
-from emr_infer.kitti.poses import read_poses
 from emr_infer.metrics.sceneflow import outliers
-from emr_infer.report.card_scores import dis_flow, ego_errors
+from emr_infer.report.card_scores import dis_flow
+from emr_infer.report.card_sets import ODOMETRY_FRAMES, evaluate_real_flow, evaluate_real_odometry
 from emr_infer.runtime.predictor import Predictor
 
 KITTI = Path(__file__).resolve().parents[3] / "samples/kitti"
 SAMPLES = KITTI / "scene_flow_2015/training"
-#: Odometry 00 frames of the grey probe (the card's).
-ODOMETRY_FRAMES = 4
 ROWS = ((150, 250), (250, 376))
 COLUMNS = ((0, 400), (400, 800), (800, 1242))
 
@@ -48,40 +43,35 @@ def d1_all(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> float:
     return 100.0 * float(outliers(np.abs(pred - gt), gt)[valid].mean())
 
 
-def grey_copy(image: Path, folder: Path) -> Path:
-    """``image`` as a grey camera's frame (three equal channels) under ``folder``."""
-    grey = cv2.cvtColor(cv2.imread(str(image)), cv2.COLOR_BGR2GRAY)
-    out = folder / image.parent.name / image.name
-    out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out), cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
-    return out
+def grey_samples(samples: Path, folder: Path) -> Path:
+    """A samples tree under ``folder`` holding what the card's odometry 00 and 000000 scores
+    read, their images as a grey camera's frames (three equal channels), the GT linked."""
+    odometry = Path("odometry/sequences/00/image_2")
+    scene = Path("scene_flow_2015/training")
+    images = [odometry / f"{k:06d}.png" for k in range(ODOMETRY_FRAMES)]
+    images += [scene / "image_2/000000_10.png", scene / "image_2/000000_11.png"]
+    for name in images:
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        grey = cv2.cvtColor(cv2.imread(str(samples / name)), cv2.COLOR_BGR2GRAY)
+        cv2.imwrite(str(folder / name), cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
+    for name in (Path("odometry/poses/00.txt"), scene / "flow_gt_unknown_type/000000_10.png"):
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).symlink_to(samples / name)
+    return folder
 
 
 def grey_probe(predictor: Predictor) -> None:
-    """The colour samples and the same frames turned grey (module docstring)."""
-    odometry = KITTI / "odometry"
-    frames = [odometry / f"sequences/00/image_2/{k:06d}.png" for k in range(ODOMETRY_FRAMES)]
-    gt = relative_motions(read_poses(odometry / "poses/00.txt")[:ODOMETRY_FRAMES])
-    pair = (SAMPLES / "image_2/000000_10.png", SAMPLES / "image_2/000000_11.png")
-    flow_gt, valid = png.read_flow_png(SAMPLES / "flow_gt_unknown_type/000000_10.png")
-    odometry_camera, scene_camera = (raw_calib_for_width(png.png_size(f)[0]).intrinsics(2)
-                                     for f in (frames[0], pair[0]))
+    """The card's odometry 00 and 000000 scores of the colour samples and of the same frames
+    turned grey (module docstring)."""
     with tempfile.TemporaryDirectory() as tmp:
-        for name in ("colour", "grey"):
-            if name == "grey":
-                frames = [grey_copy(f, Path(tmp)) for f in frames]
-                pair = tuple(grey_copy(f, Path(tmp)) for f in pair)
-            ego = np.stack([predictor.predict(a, b, odometry_camera, KITTI_BASELINE).ego_motion
-                            for a, b in zip(frames, frames[1:])]).astype(np.float64)
-            t_pct, r_deg = ego_errors(ego, gt)
-            lengths = np.linalg.norm(ego[:, :3, 3], axis=1)
-            print(f"{name}: odometry 00 t err % {np.round(t_pct, 2).tolist()} (mean {t_pct.mean():.2f}),"
-                  f" r err deg mean {r_deg.mean():.3f}, |t| m {np.round(lengths, 3).tolist()}")
-            out = predictor.predict(*pair, scene_camera, KITTI_BASELINE)
-            error = np.linalg.norm(out.flow - flow_gt, axis=2)
-            fl_all = 100.0 * float(outliers(error, np.linalg.norm(flow_gt, axis=2))[valid].mean())
-            print(f"{name}: 000000 Fl-all {fl_all:.2f} %, EPE {error[valid].mean():.2f} px,"
-                  f" |t| {np.linalg.norm(out.ego_motion[:3, 3]):.3f} m")
+        for name, samples in (("colour", KITTI), ("grey", grey_samples(KITTI, Path(tmp)))):
+            ego = evaluate_real_odometry(predictor, samples)
+            flow = evaluate_real_flow(predictor, samples)
+            odo, fl = "kitti_odom00.model.", "kitti_000000.model."
+            pairs = [round(ego[f"{odo}t_err_pct_{k}"], 2) for k in range(ODOMETRY_FRAMES - 1)]
+            print(f"{name}: odometry 00 t err % {pairs} (mean {ego[odo + 't_err_pct_mean']:.2f}),"
+                  f" r err deg mean {ego[odo + 'r_err_deg_mean']:.3f}; 000000 Fl-all"
+                  f" {flow[fl + 'Fl-all']:.2f} %, EPE {flow[fl + 'EPE']:.2f} px")
 
 
 def main(argv: list[str]) -> None:
