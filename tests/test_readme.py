@@ -41,6 +41,6 @@ def test_the_main_job_runs_the_bundled_model_on_the_shipped_pair(tmp_path, monke
     result = CliRunner().invoke(main, args[1:])
     assert result.exit_code == 0, result.output
     out = tmp_path / "out"
-    for name in ("depth1.npy", "scene_flow.npy", "se3_field.npy", "rigidity.npy", "flow.png", "disp_0.png",
+    for name in ("depth1.npy", "scene_flow.npy", "twist_field.npy", "rigidity.npy", "flow.png", "disp_0.png",
                  "flow_color.png", "depth1_color.png", "ego_motion.json", "emr_result.json"):
         assert (out / name).is_file(), name

@@ -7,12 +7,17 @@ in worker subprocesses, so this command imports torch in none of its own code pa
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 from rich.console import Console
 from rich.table import Table
 
 from emr_infer.errors import EmrError
+
+if TYPE_CHECKING:
+    from emr_infer.report.bench import BenchRequest
+    from emr_infer.report.bench_folder import FolderSpec
 
 
 def _fmt(value: float | None, digits: int = 1) -> str:
@@ -50,6 +55,19 @@ def stages_table(stages) -> Table:
     return table
 
 
+def folder_table(rows) -> Table:
+    """One line per folder run, the model-only rate of the same process beside it."""
+    table = Table(title="emr infer on a folder (end to end, default outputs unless --format)")
+    for name in ("frames", "pairs", "formats", "prefetch", "threads", "wall s", "pairs/s", "model-only pairs/s",
+                 "share %", "peak RSS MiB", "MB a pair"):
+        table.add_column(name, justify="left" if name in ("frames", "formats") else "right")
+    for row in rows:
+        table.add_row(row.frame_size, str(row.pairs), row.formats, str(row.depth), str(row.threads), _fmt(row.wall_s, 2),
+                      _fmt(row.pairs_s, 2), _fmt(row.model_pairs_s, 2), _fmt(100 * row.share_of_model_rate),
+                      _fmt(row.peak_rss_mb, 0), _fmt(row.output_mb_per_pair))
+    return table
+
+
 @click.command("bench")
 @click.option("--model", help="ONNX file to time (default: the export of the torch source, else the bundled model).")
 @click.option("--size", "size_text", help="Model size WIDTHxHEIGHT for an export (default 640x192); with --model "
@@ -67,10 +85,19 @@ def stages_table(stages) -> Table:
               help="Time a randomly initialised preset (untrained) on both backends.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of --torch-config's weights.")
 @click.option("--profile", is_flag=True, help="Also profile onnxruntime per stage (node-name prefix).")
+@click.option("--folder", type=click.Path(exists=True, path_type=Path),
+              help="Also run emr infer end to end on this folder of frames (or pair list), once per --prefetch.")
+@click.option("--pairs", type=click.IntRange(min=1), default=10, show_default=True,
+              help="How many pairs of --folder (the first ones).")
+@click.option("--format", "format_text", default="npz,kitti", show_default=True, help="--folder's output groups.")
+@click.option("--prefetch", "prefetch_text", default="0,2", show_default=True,
+              help="--folder's prefetch depths to compare (comma separated).")
+@click.option("--intrinsics", help="fx,fy,cx,cy of --folder's frames (default: the KITTI-like camera).")
 @click.option("--json", "json_path", type=click.Path(path_type=Path, dir_okay=False),
               help="Write the rows (one per measurement) to this JSON file.")
 def bench(model: str | None, size_text: str | None, iters: int | None, runs: int, warmup: int, threads: int | None,
           providers: str | None, torch_checkpoint: str | None, torch_config: str | None, seed: int, profile: bool,
+          folder: Path | None, pairs: int, format_text: str, prefetch_text: str, intrinsics: str | None,
           json_path: Path | None) -> None:
     """Latency, throughput, start-up time and peak memory of emr inference."""
     from emr_infer.report.bench import BenchRequest, parse_size, rows_json, run_bench
@@ -86,6 +113,8 @@ def bench(model: str | None, size_text: str | None, iters: int | None, runs: int
     err = Console(stderr=True)
     notes = (lambda message: err.print(f"emr bench: {message}", highlight=False, soft_wrap=True)
              ) if err.is_terminal else (lambda message: None)
+    folder_spec = _folder_spec(request, folder, pairs, format_text, intrinsics) if folder is not None else None
+    depths = _depths(prefetch_text)
     rows = run_bench(request, note=notes)
     if not rows:
         raise EmrError("nothing was measured")
@@ -93,5 +122,44 @@ def bench(model: str | None, size_text: str | None, iters: int | None, runs: int
     for row in rows:
         if row.stages:
             console.print(stages_table(row.stages))
+    folder_rows = []
+    if folder_spec is not None:
+        from emr_infer.report.bench_folder import run_folder_bench
+
+        folder_rows = run_folder_bench(folder_spec, depths, note=notes)
+        console.print(folder_table(folder_rows))
     if json_path is not None:
-        atomic_write_text(json_path, rows_json(rows))
+        import json
+        from dataclasses import asdict
+
+        text = rows_json(rows) if folder_spec is None else json.dumps(
+            {"bench": json.loads(rows_json(rows)), "folder": [asdict(r) for r in folder_rows]}, indent=2) + "\n"
+        atomic_write_text(json_path, text)
+
+
+def _depths(text: str) -> tuple[int, ...]:
+    """``--prefetch "0,2"`` -> (0, 2)."""
+    try:
+        depths = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        depths = ()
+    if not depths or min(depths) < 0:
+        raise EmrError(f"--prefetch expects depths >= 0 such as 0,2; got {text!r}")
+    return depths
+
+
+def _folder_spec(request: BenchRequest, folder: Path, pairs: int, format_text: str,
+                 intrinsics: str | None) -> FolderSpec:
+    """The folder run's spec: the ONNX file the bench times (not a temporary export)."""
+    from emr_infer.cli.infer_cmd import parse_intrinsics
+    from emr_infer.report.bench import default_threads
+    from emr_infer.report.bench_folder import FolderSpec
+    from emr_infer.runtime.outputs import parse_formats
+    from emr_infer.runtime.predictor import resolve_model_path
+
+    if request.model is None and (request.torch_checkpoint or request.torch_config):
+        raise EmrError("--folder times an ONNX file: give it as --model (with --torch-checkpoint for torch)")
+    K = parse_intrinsics(intrinsics).as_array().tolist() if intrinsics else None
+    return FolderSpec(model=str(resolve_model_path(request.model)), folder=str(folder), pairs=pairs,
+                      formats=parse_formats(format_text), depth=0, threads=request.threads or default_threads(),
+                      runs=request.runs, intrinsics=None if K is None else tuple(K))

@@ -12,12 +12,16 @@ import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 import numpy as np
 
 from emr_infer.errors import EmrError
 from emr_infer.geometry.camera import Intrinsics
+
+if TYPE_CHECKING:
+    from emr_infer.runtime.batch import BatchSummary
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
@@ -122,62 +126,24 @@ def pixel_cap(option: int | None) -> int | None:
 
 def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camera, formats: tuple[str, ...],
          threads: int | None, providers: list[str] | None, shard_text: str,
-         max_pixels: int | None) -> tuple[int, int, list[str]]:
-    """Run the pairs; returns (written, already complete, one line per pair whose outputs were
-    not finite: those are reported and skipped, the others go on)."""
+         max_pixels: int | None, depth: int) -> BatchSummary:
+    """Run the pairs (:func:`emr_infer.runtime.batch.run_batch`) with a progress bar; returns
+    its :class:`~emr_infer.runtime.batch.BatchSummary`."""
     from emr_infer import __version__
-    from emr_infer.runtime.images import FileSource, Shard, open_source
-    from emr_infer.runtime.outputs import (NonFiniteOutput, input_fingerprint, is_current, result_record,
-                                           result_state, write_result)
+    from emr_infer.runtime.batch import run_batch
+    from emr_infer.runtime.images import Shard, open_source
     from emr_infer.runtime.predictor import Predictor
 
     shard = Shard.parse(shard_text)
     source = open_source(inputs)
     predictor = Predictor(model, providers=providers, threads=threads, max_pixels=max_pixels)
-    single = isinstance(source, FileSource) and source.kind == "pair"
     total = sum(shard.selects(i) for i in range(len(source)))
-    written = skipped = 0
-    failed: list[str] = []
     with pair_progress() as progress:
         task = progress.add_task("emr infer", total=total or None)
-        for pair in source.pairs(shard):
-            dest = output if single else output / pair.spec.pair_id
-            state = result_state(dest, formats)
-            record = result_record(dest)
-            ours = record is not None
-            if state == "other" and not ours:
-                raise EmrError(f"output folder {dest} exists and is not a complete result for --format "
-                               f"{','.join(formats)}; remove it or choose another -o")
-            fingerprint = input_fingerprint(
-                pair.spec.first, pair.spec.second,
-                None if camera.intrinsics is None else camera.intrinsics.as_array().tolist(),
-                camera.baseline, predictor.info.sha256)
-            if state == "complete" and is_current(record, fingerprint):
-                skipped += 1
-            else:
-                if ours:
-                    click.echo(f"emr: {dest} holds a result of other inputs, options or model; "
-                               f"recomputing it", err=True)
-                image1, image2 = pair.load()
-                size_wh = (image1.shape[1], image1.shape[0])
-                if camera.size_wh is not None and camera.size_wh != size_wh:
-                    raise EmrError(f"calibration is for {camera.size_wh[0]}x{camera.size_wh[1]} images but "
-                                   f"{pair.spec.first} is {size_wh[0]}x{size_wh[1]}")
-                prediction = predictor.predict(image1, image2, camera.intrinsics, camera.baseline)
-                info = {"emr_version": __version__, "pair_id": pair.spec.pair_id, "frame1": pair.spec.first,
-                        "frame2": pair.spec.second, "inputs": fingerprint,
-                        "model": {"path": str(predictor.info.path), "sha256": predictor.info.sha256,
-                                  "iters": predictor.info.iters, "precision": predictor.info.precision,
-                                  "training": predictor.info.training}}
-                try:
-                    write_result(dest, prediction, image1, formats, info, replace=ours)
-                    written += 1
-                except NonFiniteOutput as err:
-                    if single:
-                        raise
-                    failed.append(f"{pair.spec.pair_id}: {err}")
-            progress.advance(task)
-    return written, skipped, failed
+        return run_batch(source, output, predictor, intrinsics=camera.intrinsics, baseline=camera.baseline,
+                         calib_size_wh=camera.size_wh, formats=formats, shard=shard, depth=depth,
+                         version=__version__, on_pair=lambda outcome: progress.advance(task),
+                         note=lambda message: click.echo(f"emr: {message}", err=True))
 
 
 @click.command("infer")
@@ -188,8 +154,9 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
 @click.option("--intrinsics", help="fx,fy,cx,cy in pixels of the input frames.")
 @click.option("--calib", help="KITTI calib_cam_to_cam.txt / calib.txt (camera 2), or a file of 4 or 9 numbers.")
 @click.option("--baseline", type=float, help="Stereo baseline in metres (default: the calib's, else 0.54).")
-@click.option("--format", "format_text", default="npz,png,kitti", show_default=True,
-              help="Output groups: npz, png, kitti, ply (comma separated).")
+@click.option("--format", "format_text", default="npz,kitti", show_default=True,
+              help="Output groups: npz (arrays, the SE3 field as twists), se3 (the 4x4 field), kitti (16-bit "
+                   "PNGs), png (pictures), ply (point cloud); comma separated.")
 @click.option("--threads", type=int, help="onnxruntime intra-op threads (default: one per core).")
 @click.option("--providers", help="Execution providers in priority order, e.g. cuda,cpu (CPU is the fallback).")
 @click.option("--shard", "shard_text", default="0/1", show_default=True,
@@ -197,9 +164,12 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
 @click.option("--max-pixels", type=click.IntRange(min=0),
               help="Largest frame W x H accepted (default 12000000: a pair needs about 330 bytes of "
                    "memory a pixel); 0 = no cap.")
+@click.option("--prefetch", type=click.IntRange(min=0), default=2, show_default=True,
+              help="Pairs decoded ahead of the model, and results queued for writing, on two threads "
+                   "beside it; 0 = one pair at a time on one thread (the same results).")
 def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: str | None, calib: str | None,
           baseline: float | None, format_text: str, threads: int | None, providers: str | None,
-          shard_text: str, max_pixels: int | None) -> None:
+          shard_text: str, max_pixels: int | None, prefetch: int) -> None:
     """Predict depth, scene flow, optical flow, SE3 motion and rigidity for frame pairs.
 
     Inputs are two frames, a folder of frames (consecutive pairs, natural order), a text list
@@ -211,10 +181,10 @@ def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: 
     camera = resolve_camera(intrinsics, calib, baseline)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers else None
     with warnings_to_stderr():
-        written, skipped, failed = _run(inputs, output, model, camera, formats, threads, provider_list,
-                                        shard_text, pixel_cap(max_pixels))
-    click.echo(f"emr: {written} pair(s) written, {skipped} already complete, in {output}")
-    if failed:
-        for line in failed:
+        summary = _run(inputs, output, model, camera, formats, threads, provider_list, shard_text,
+                       pixel_cap(max_pixels), prefetch)
+    click.echo(f"emr: {summary.written} pair(s) written, {summary.skipped} already complete, in {output}")
+    if summary.failed:
+        for line in summary.failed:
             click.echo(f"emr: failed: {line}", err=True)
-        raise EmrError(f"{len(failed)} pair(s) failed (listed above); the others were written")
+        raise EmrError(f"{len(summary.failed)} pair(s) failed (listed above); the others were written")

@@ -116,10 +116,10 @@ def parse_size(text: str) -> tuple[int, int]:
 #: The module each worker runs in (``python -m MODULE KIND SPEC_JSON``). The torch side lives
 #: on the export floor and is only ever started as a subprocess: this package never imports it.
 WORKER_MODULES = {"onnxruntime": "emr_infer.report.bench_workers", "torch": "export.bench_workers",
-                  "export": "export.bench_workers"}
+                  "export": "export.bench_workers", "folder": "emr_infer.report.bench_folder"}
 
 
-def run_worker(kind: str, spec: BenchSpec, timeout_s: float | None = None) -> dict:
+def run_worker(kind: str, spec: object, timeout_s: float | None = None) -> dict:
     """Run one worker in a fresh interpreter and return its JSON result.
 
     Raises:

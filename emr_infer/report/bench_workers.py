@@ -26,7 +26,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, is_dataclass
 from pathlib import Path
 
 import numpy as np
@@ -207,21 +207,18 @@ def onnxruntime_worker(spec: BenchSpec) -> BenchRow:
 WORKERS: dict[str, Callable[[BenchSpec], object]] = {"onnxruntime": onnxruntime_worker}
 
 
-def worker_main(workers: dict[str, Callable[[BenchSpec], object]], argv: list[str]) -> int:
-    """``python -m MODULE KIND SPEC_JSON`` for a module of ``workers``: print one JSON line
-    (the result, or ``{"error": ...}`` with exit code 2 for an :class:`EmrError`)."""
+def worker_main(workers: dict[str, Callable], argv: list[str], spec_type: type = BenchSpec) -> int:
+    """``python -m MODULE KIND SPEC_JSON`` for a module of ``workers``: build the spec (a
+    dataclass, JSON lists read back as tuples), print one JSON line (the result, or
+    ``{"error": ...}`` with exit code 2 for an :class:`EmrError`)."""
     kind, data = argv
-    payload = json.loads(data)
-    if payload.get("size_wh") is not None:
-        payload["size_wh"] = tuple(payload["size_wh"])
-    if payload.get("providers") is not None:
-        payload["providers"] = tuple(payload["providers"])
+    payload = {key: tuple(value) if isinstance(value, list) else value for key, value in json.loads(data).items()}
     try:
-        result = workers[kind](BenchSpec(**payload))
+        result = workers[kind](spec_type(**payload))
     except EmrError as err:
         print(json.dumps({"error": str(err)}))
         return 2
-    print(json.dumps(asdict(result) if isinstance(result, BenchRow) else result))
+    print(json.dumps(asdict(result) if is_dataclass(result) else result))
     return 0
 
 

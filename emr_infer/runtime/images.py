@@ -273,6 +273,10 @@ class FileSource:
     def __len__(self) -> int:
         return len(self._pairs)
 
+    def head(self, count: int) -> FileSource:
+        """The first ``count`` pairs (at least 1) as a source of the same kind."""
+        return FileSource(self.kind, self._pairs[:max(count, 1)])
+
     def pairs(self, shard: Shard = Shard()) -> Iterator[FramePair]:
         """The selected pairs in order; frames are decoded only when ``load()`` is called."""
         for index, (first, second, pair_id) in enumerate(self._pairs):

@@ -4,11 +4,14 @@ A result is a folder. Which files it holds depends on the ``--format`` groups
 (:data:`FORMAT_GROUPS`; the default is :data:`DEFAULT_FORMATS`):
 
 - ``npz`` (NumPy arrays, float32 ``.npy``): ``depth1.npy``, ``depth2.npy`` (H, W) metres,
-  ``scene_flow.npy`` (H, W, 3) metres in the camera-1 frame, ``se3_field.npy`` (H, W, 4, 4),
-  ``rigidity.npy`` (H, W) probability of being static;
+  ``scene_flow.npy`` (H, W, 3) metres in the camera-1 frame, ``twist_field.npy`` (H, W, 6)
+  the twist ``[tau, phi]`` (metres, radians) of each pixel's SE3 transform (``se3_exp`` of it
+  gives the transform), ``rigidity.npy`` (H, W) probability of being static;
+- ``se3``: ``se3_field.npy`` (H, W, 4, 4) float32, the transforms themselves (64 bytes a
+  pixel, 30 MB at KITTI size: only when asked for);
 - ``kitti`` (KITTI 2015 16-bit PNGs, the submission encoding): ``disp_0.png`` (disparity of
   frame 1), ``disp_1.png`` (frame-2 disparity registered to frame 1), ``flow.png``;
-- ``png`` (8-bit pictures): ``rigidity.png`` (gray ``round(255 p)``), ``flow_color.png``
+- ``png`` (8-bit pictures, only when asked for): ``rigidity.png`` (gray ``round(255 p)``), ``flow_color.png``
   (Middlebury wheel), ``rigidity_overlay.png`` (moving pixels tinted red over frame 1),
   ``depth1_color.png`` (inverse depth), ``disp_0_color.png``;
 - ``ply``: ``points.ply``, frame 1 as a coloured point cloud with scene-flow vectors
@@ -63,12 +66,13 @@ INSIDE = ".emr"
 
 #: --format group -> the files it writes.
 FORMAT_GROUPS: dict[str, tuple[str, ...]] = {
-    "npz": ("depth1.npy", "depth2.npy", "scene_flow.npy", "se3_field.npy", "rigidity.npy"),
+    "npz": ("depth1.npy", "depth2.npy", "scene_flow.npy", "twist_field.npy", "rigidity.npy"),
+    "se3": ("se3_field.npy",),
     "kitti": ("disp_0.png", "disp_1.png", "flow.png"),
     "png": ("rigidity.png", "flow_color.png", "rigidity_overlay.png", "depth1_color.png", "disp_0_color.png"),
     "ply": ("points.ply",),
 }
-DEFAULT_FORMATS: tuple[str, ...] = ("npz", "png", "kitti")
+DEFAULT_FORMATS: tuple[str, ...] = ("npz", "kitti")
 
 Writer = Callable[[Path, Prediction, np.ndarray], object]
 
@@ -89,6 +93,7 @@ _WRITERS: dict[str, Writer] = {
     "depth1.npy": _npy("depth1"),
     "depth2.npy": _npy("depth2"),
     "scene_flow.npy": _npy("scene_flow"),
+    "twist_field.npy": _npy("twist_field"),
     "se3_field.npy": _npy("se3_field"),
     "rigidity.npy": _npy("rigidity"),
     "disp_0.png": lambda p, pred, im: write_disp_png(p, pred.disparity1, _positive(pred.disparity1)),
@@ -202,8 +207,8 @@ class NonFiniteOutput(EmrError):
 
 
 #: The prediction's arrays that must be finite to be written.
-ARRAY_FIELDS = ("depth1", "depth2", "disparity1", "disparity2", "se3_field", "ego_motion", "rigidity",
-                "flow", "depth_change", "scene_flow")
+ARRAY_FIELDS = ("depth1", "depth2", "disparity1", "disparity2", "se3_model", "twist_field", "ego_motion",
+                "rigidity", "flow", "depth_change", "scene_flow")
 
 
 def check_finite(prediction: Prediction, name: str) -> None:

@@ -9,6 +9,7 @@ output back with the unit rules of :mod:`emr_infer.runtime.resize`. The maths li
 
 from __future__ import annotations
 
+import functools
 import os
 import warnings
 from collections.abc import Sequence
@@ -22,7 +23,7 @@ from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.errors import EmrError
 from emr_infer.geometry.camera import Intrinsics
 from emr_infer.runtime.images import load_image
-from emr_infer.runtime.resize import resize_image, resize_outputs
+from emr_infer.runtime.resize import resize_image, resize_outputs, resize_se3_field, resize_twist
 from emr_infer.runtime.session import ModelInfo, file_sha256, open_session, read_model_info, resolve_providers
 
 #: Folder of the models shipped with the package; ``--model NAME`` picks ``NAME.onnx`` here.
@@ -57,7 +58,9 @@ class Prediction:
         depth2: (H, W) metres, frame 2 at its own pixels.
         disparity1: (H, W) pixels of the frames, fx B / depth1.
         disparity2: (H, W) pixels, registered to frame 1 (KITTI's disp_1).
-        se3_field: (H, W, 4, 4) transforms camera-1 -> camera-2 coordinates per frame-1 pixel.
+        se3_model: (h, w, 4, 4) the model's per-pixel transforms camera-1 -> camera-2
+            coordinates, at the model's size; ``twist_field`` and ``se3_field`` are computed
+            from it on first access (and kept), so a caller pays only for the one it reads.
         ego_motion: (4, 4) T_ego, static points move as X2 = T_ego X1.
         rigidity: (H, W) probability a pixel is static.
         flow: (H, W, 2) optical flow (u, v) pixels of the frames.
@@ -72,7 +75,7 @@ class Prediction:
     depth2: np.ndarray
     disparity1: np.ndarray
     disparity2: np.ndarray
-    se3_field: np.ndarray
+    se3_model: np.ndarray
     ego_motion: np.ndarray
     rigidity: np.ndarray
     flow: np.ndarray
@@ -86,6 +89,42 @@ class Prediction:
     def image_size(self) -> tuple[int, int]:
         """The frames' size (W, H)."""
         return self.depth1.shape[1], self.depth1.shape[0]
+
+    @functools.cached_property
+    def twist_field(self) -> np.ndarray:
+        """(H, W, 6) float32 twist ``[tau, phi]`` (metres, radians) of each frame-1 pixel's
+        transform: bilinear(Log T) of ``se3_model``, so ``se3_field == Exp(twist_field)``."""
+        return resize_twist(self.se3_model, self.image_size).astype(np.float32)
+
+    @functools.cached_property
+    def se3_field(self) -> np.ndarray:
+        """(H, W, 4, 4) float32 transforms camera-1 -> camera-2 coordinates per frame-1 pixel,
+        Exp(bilinear(Log T)) of ``se3_model`` (64 bytes a pixel: read it only when needed)."""
+        return resize_se3_field(self.se3_model, self.image_size)
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedPair:
+    """A pair ready for the model (:meth:`Predictor.prepare`).
+
+    Attributes:
+        image1, image2: (H, W, 3) uint8 RGB frames.
+        tensor1, tensor2: (1, 3, h, w) float32 in [0, 1] at the model size.
+        intrinsics: of the frames at their resolution.
+        baseline: metres.
+    """
+
+    image1: np.ndarray
+    image2: np.ndarray
+    tensor1: np.ndarray
+    tensor2: np.ndarray
+    intrinsics: Intrinsics
+    baseline: float
+
+    @property
+    def size_wh(self) -> tuple[int, int]:
+        """The frames' size (W, H)."""
+        return self.image1.shape[1], self.image1.shape[0]
 
 
 def default_intrinsics(width: int, height: int) -> Intrinsics:
@@ -292,9 +331,39 @@ class Predictor:
                                     for name, v in zip(OUTPUT_NAMES, values)},
                                    self.model_size, self.info.path)
 
+    def prepare(self, image1: str | os.PathLike | np.ndarray, image2: str | os.PathLike | np.ndarray,
+                intrinsics: IntrinsicsLike | None = None, baseline: float | None = None) -> PreparedPair:
+        """The first stage of :meth:`predict`: decode and check the frames, resolve the camera
+        and build the model-size tensors (no model run; safe on another thread).
+
+        Arguments and errors as :meth:`predict`.
+        """
+        first = load_image(image1, "image1")
+        second = load_image(image2, "image2")
+        size_wh = check_frames(first, second, self.max_pixels)
+        K = resolve_intrinsics(intrinsics, size_wh)
+        B = resolve_baseline(baseline)
+        model_wh = self.model_size
+        return PreparedPair(first, second, _to_tensor(first, model_wh), _to_tensor(second, model_wh), K, B)
+
+    def run_prepared(self, prepared: PreparedPair) -> dict[str, np.ndarray]:
+        """The second stage: the graph on a :meth:`prepare` result (outputs at the model size)."""
+        return self.run(prepared.tensor1, prepared.tensor2, prepared.intrinsics.resize(
+            prepared.size_wh, self.model_size), prepared.baseline)
+
+    def finish(self, prepared: PreparedPair, raw: dict[str, np.ndarray]) -> Prediction:
+        """The last stage: the outputs of :meth:`run_prepared` at the frames' size."""
+        outputs = resize_outputs({k: v for k, v in raw.items() if k != "se3_field"}, prepared.size_wh)
+        return Prediction(**outputs, se3_model=raw["se3_field"], intrinsics=prepared.intrinsics,
+                          baseline=prepared.baseline, model_size=self.model_size)
+
     def predict(self, image1: str | os.PathLike | np.ndarray, image2: str | os.PathLike | np.ndarray,
                 intrinsics: IntrinsicsLike | None = None, baseline: float | None = None) -> Prediction:
         """Predict every contract output for a pair, at the frames' resolution.
+
+        The same as ``finish(p, run_prepared(p))`` with ``p = prepare(...)``: the three stages
+        are separate so that a batch run can decode the next pair and write the last one while
+        the model runs (:mod:`emr_infer.runtime.pipeline`).
 
         Args:
             image1, image2: paths or (H, W[, C]) arrays (RGB; see :func:`load_image`).
@@ -306,12 +375,5 @@ class Predictor:
             EmrError: unreadable frames, frames of different sizes, frames smaller than
                 :data:`MIN_IMAGE_WH` or larger than ``max_pixels``, or bad intrinsics or baseline.
         """
-        first = load_image(image1, "image1")
-        second = load_image(image2, "image2")
-        size_wh = check_frames(first, second, self.max_pixels)
-        K = resolve_intrinsics(intrinsics, size_wh)
-        B = resolve_baseline(baseline)
-        model_wh = self.model_size
-        raw = self.run(_to_tensor(first, model_wh), _to_tensor(second, model_wh), K.resize(size_wh, model_wh), B)
-        outputs = resize_outputs(raw, size_wh)
-        return Prediction(**outputs, intrinsics=K, baseline=B, model_size=model_wh)
+        prepared = self.prepare(image1, image2, intrinsics, baseline)
+        return self.finish(prepared, self.run_prepared(prepared))

@@ -77,13 +77,18 @@ def resize_disparity(disparity: np.ndarray, size_wh: tuple[int, int]) -> np.ndar
     return resize_map(disparity, size_wh) * np.asarray(size_wh[0] / disparity.shape[1], disparity.dtype)
 
 
+def resize_twist(field: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
+    """Per-pixel transforms (h, w, 4, 4) -> their twists ``[tau, phi]`` (H, W, 6) at the new
+    size, bilinear(Log T), in float64."""
+    return resize_map(se3_log(field.astype(np.float64)), size_wh)
+
+
 def resize_se3_field(field: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
     """Per-pixel transforms (h, w, 4, 4) -> (H, W, 4, 4) as Exp(bilinear(Log T)), computed in
     float64 and returned in the input dtype."""
     if field.shape[1::-1] == tuple(size_wh):
         return field.copy()
-    twist = se3_log(field.astype(np.float64))
-    return se3_exp(resize_map(twist, size_wh)).astype(field.dtype)
+    return se3_exp(resize_twist(field, size_wh)).astype(field.dtype)
 
 
 def resize_outputs(outputs: Mapping[str, np.ndarray], size_wh: tuple[int, int]) -> dict[str, np.ndarray]:

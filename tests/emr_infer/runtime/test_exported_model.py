@@ -81,9 +81,10 @@ def test_cli_end_to_end_on_real_and_synthetic_pairs(untrained_model, tmp_path, p
     frames, width, height = pair(tmp_path)
     out = tmp_path / "out"
     result = CliRunner().invoke(main, ["infer", *map(str, frames), "-o", str(out), "--model", str(untrained_model),
-                                       "--threads", "1", "--format", "npz,kitti,png,ply"])
+                                       "--threads", "1", "--format", "npz,se3,kitti,png,ply"])
     assert result.exit_code == 0, result.output
-    for name, tail in [("depth1", ()), ("depth2", ()), ("scene_flow", (3,)), ("se3_field", (4, 4)), ("rigidity", ())]:
+    for name, tail in [("depth1", ()), ("depth2", ()), ("scene_flow", (3,)), ("twist_field", (6,)),
+                       ("se3_field", (4, 4)), ("rigidity", ())]:
         values = np.load(out / f"{name}.npy")
         assert values.shape == (height, width, *tail) and np.isfinite(values).all(), name
     for name in ("disp_0.png", "disp_1.png", "flow.png", "flow_color.png", "points.ply"):

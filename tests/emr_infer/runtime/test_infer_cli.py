@@ -247,17 +247,17 @@ def test_a_pair_with_non_finite_outputs_is_listed_and_the_batch_goes_on(tmp_path
     folder.mkdir()
     for i in range(4):
         _frame(folder / f"{i}.png", seed=i)
-    original = Predictor.predict
+    original = Predictor.finish
     calls = []
 
-    def predict(self, *args, **kwargs):
+    def finish(self, *args, **kwargs):
         result = original(self, *args, **kwargs)
         calls.append(1)
         if len(calls) == 2:
             result.depth1[0, 0] = np.nan
         return result
 
-    monkeypatch.setattr(Predictor, "predict", predict)
+    monkeypatch.setattr(Predictor, "finish", finish)
     out = tmp_path / "out"
     result = _infer(folder, "-o", out, "--model", fixture_model)
     assert result.exit_code == 2
@@ -284,3 +284,20 @@ def test_resume_from_another_working_folder_still_skips(tmp_path, pair, fixture_
     monkeypatch.chdir(tmp_path.parent)
     result = _infer(tmp_path / "a.png", tmp_path / "b.png", "-o", out, "--model", fixture_model, "--format", "npz")
     assert "0 pair(s) written, 1 already complete" in result.output
+
+
+def test_the_pipelined_run_writes_what_the_sequential_run_writes(tmp_path, fixture_model):
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    for i in range(5):
+        _frame(folder / f"{i:02d}.png", seed=i)
+    outs = {}
+    for prefetch in (0, 2):
+        outs[prefetch] = tmp_path / f"out{prefetch}"
+        result = _infer(folder, "-o", outs[prefetch], "--model", fixture_model, "--prefetch", prefetch,
+                        "--format", "npz,se3,kitti,png")
+        assert result.exit_code == 0 and "4 pair(s) written" in result.output, result.output
+    files = sorted(p.relative_to(outs[0]) for p in outs[0].rglob("*") if p.is_file())
+    assert len(files) == 4 * 16 and files == sorted(p.relative_to(outs[2]) for p in outs[2].rglob("*") if p.is_file())
+    for name in files:
+        assert (outs[0] / name).read_bytes() == (outs[2] / name).read_bytes(), name

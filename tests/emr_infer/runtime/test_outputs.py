@@ -18,7 +18,7 @@ from emr_infer.runtime.predictor import default_intrinsics
 from emr_infer.runtime.images import load_image
 from emr_infer.report.visualize import read_ply
 
-ALL = ("npz", "png", "kitti", "ply")
+ALL = ("npz", "se3", "png", "kitti", "ply")
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,9 @@ def test_every_group_writes_its_files(tmp_path, prediction, frames):
     assert sorted(p.name for p in dest.iterdir()) == sorted(expected_files(ALL))
     assert result_state(dest, ALL) == "complete"
     np.testing.assert_array_equal(np.load(dest / "depth1.npy"), prediction.depth1)
-    assert np.load(dest / "se3_field.npy").shape == (80, 200, 4, 4)
+    twist, field = np.load(dest / "twist_field.npy"), np.load(dest / "se3_field.npy")
+    assert twist.shape == (80, 200, 6) and field.shape == (80, 200, 4, 4) and twist.dtype == field.dtype == np.float32
+    np.testing.assert_allclose(se3_exp(twist.astype(np.float64)), field, atol=1e-6)
     flow, valid = read_flow_png(dest / "flow.png")
     assert valid.all() and np.abs(flow - prediction.flow).max() <= 1 / 64
     disp, valid = read_disp_png(dest / "disp_1.png")
@@ -47,6 +49,14 @@ def test_every_group_writes_its_files(tmp_path, prediction, frames):
     assert len(read_ply(dest / "points.ply")["vertex"]) == 80 * 200
     record = json.loads((dest / "emr_result.json").read_text())
     assert record["pair_id"] == "pair" and record["image_size"] == [200, 80] and record["model_size"] == [320, 96]
+
+
+def test_the_4x4_field_is_computed_only_for_the_se3_group(tmp_path, predictor, frames):
+    fresh = predictor.predict(*frames, intrinsics=default_intrinsics(200, 80))
+    write_result(tmp_path / "pair", fresh, frames[0], ("npz", "kitti"))
+    assert "twist_field" in vars(fresh) and "se3_field" not in vars(fresh)
+    write_result(tmp_path / "pair_se3", fresh, frames[0], ("se3",))
+    assert "se3_field" in vars(fresh)
 
 
 def test_ego_motion_json_holds_the_transform_and_its_twist(tmp_path, prediction, frames):
