@@ -46,6 +46,11 @@ MAX_RESIDUAL = 128.0
 #: 125 ms and 75 MB a step and exports to about 2,700 ONNX nodes; (4, 16) is a little
 #: faster at 8,000 nodes; one tile of the whole field 390 ms and 480 MB.
 DEFAULT_TILE = (12, 20)
+#: Share of the whole field's pairs at which the tiles are merged into one pass without grad
+#: (:func:`plan_tiles`). At 400x120 (a 15x50 field, radius 32) the (12, 20) tiles already
+#: reach 96.8 % of them, so one pass does 3 % more work in a sixth of the nodes; at 640x192
+#: (24x80) they reach 78 %, where the one pass measured 3x slower (above) and is not taken.
+MERGE_SHARE = 0.9
 
 
 @dataclass(frozen=True)
@@ -147,6 +152,35 @@ def _tile_system(side_i, side_j, intrinsics, gates: Gates):
     return hs[0] + hs[1] + hs[2], bs[0] + bs[1] + bs[2]
 
 
+Tile = tuple[slice, slice, slice, slice]
+
+
+def plan_tiles(height: int, width: int, tile: tuple[int, int], radius: int, *, merge: bool = True
+               ) -> list[list[Tile]]:
+    """Bands of tiles ``(rows i, cols i, rows j, cols j)`` covering an ``height x width`` field.
+
+    The pixels i come in ``tile``-sized blocks (the last of a row or column smaller), each
+    against the rectangle of j its windows reach. With ``merge``, one tile of the whole field
+    replaces them when their rectangles already hold :data:`MERGE_SHARE` of the whole field's
+    pairs: the same sums in one block, with a fraction of the exported nodes.
+    """
+    bands = []
+    for r0 in range(0, height, tile[0]):
+        r1 = min(r0 + tile[0], height)
+        jr = slice(max(0, r0 - radius), min(height, r1 + radius))
+        band = []
+        for c0 in range(0, width, tile[1]):
+            c1 = min(c0 + tile[1], width)
+            band.append((slice(r0, r1), slice(c0, c1), jr, slice(max(0, c0 - radius), min(width, c1 + radius))))
+        bands.append(band)
+    pairs = sum((ir.stop - ir.start) * (ic.stop - ic.start) * (jr.stop - jr.start) * (jc.stop - jc.start)
+                for band in bands for ir, ic, jr, jc in band)
+    whole = slice(0, height), slice(0, width)
+    if merge and len(bands) * len(bands[0]) > 1 and pairs >= MERGE_SHARE * (height * width) ** 2:
+        return [[whole + whole]]
+    return bands
+
+
 def build_normal_equations(transform, points, target, weight, embedding, intrinsics, *,
                            gates: Gates = Gates(), tile: tuple[int, int] = DEFAULT_TILE,
                            use_checkpoint: bool = False):
@@ -172,21 +206,17 @@ def build_normal_equations(transform, points, target, weight, embedding, intrins
     batch, height, width = points.shape[:3]
     rows = torch.arange(height, dtype=points.dtype, device=points.device)
     cols = torch.arange(width, dtype=points.dtype, device=points.device)
-    radius = gates.radius
+    merge = not torch.is_grad_enabled() or torch.jit.is_tracing()
     bands_h, bands_b = [], []
-    for r0 in range(0, height, tile[0]):
-        r1 = min(r0 + tile[0], height)
-        jr = slice(max(0, r0 - radius), min(height, r1 + radius))
+    for band in plan_tiles(height, width, tile, gates.radius, merge=merge):
         tiles_h, tiles_b = [], []
-        for c0 in range(0, width, tile[1]):
-            c1 = min(c0 + tile[1], width)
-            jc = slice(max(0, c0 - radius), min(width, c1 + radius))
-            n_i = (r1 - r0) * (c1 - c0)
-            side_i = (transform[:, r0:r1, c0:c1, :3, :3].reshape(batch, n_i, 3, 3),
-                      transform[:, r0:r1, c0:c1, :3, 3].reshape(batch, n_i, 3),
-                      embedding[:, r0:r1, c0:c1].reshape(batch, n_i, -1),
-                      rows[r0:r1, None].expand(r1 - r0, c1 - c0).reshape(n_i),
-                      cols[None, c0:c1].expand(r1 - r0, c1 - c0).reshape(n_i))
+        for ir, ic, jr, jc in band:
+            n_i = (ir.stop - ir.start) * (ic.stop - ic.start)
+            side_i = (transform[:, ir, ic, :3, :3].reshape(batch, n_i, 3, 3),
+                      transform[:, ir, ic, :3, 3].reshape(batch, n_i, 3),
+                      embedding[:, ir, ic].reshape(batch, n_i, -1),
+                      rows[ir, None].expand(-1, ic.stop - ic.start).reshape(n_i),
+                      cols[None, ic].expand(ir.stop - ir.start, -1).reshape(n_i))
             n_j = (jr.stop - jr.start) * (jc.stop - jc.start)
             side_j = tuple(t[:, jr, jc].reshape(batch, n_j, -1) for t in (points, target, weight, embedding))
             side_j = side_j + (rows[jr], cols[jc])
@@ -194,10 +224,12 @@ def build_normal_equations(transform, points, target, weight, embedding, intrins
                 h_t, b_t = _checkpoint(_tile_system, side_i, side_j, intrinsics, gates, use_reentrant=False)
             else:
                 h_t, b_t = _tile_system(side_i, side_j, intrinsics, gates)
-            tiles_h.append(h_t.reshape(batch, r1 - r0, c1 - c0, 6, 6))
-            tiles_b.append(b_t.reshape(batch, r1 - r0, c1 - c0, 6))
-        bands_h.append(torch.cat(tiles_h, 2))
-        bands_b.append(torch.cat(tiles_b, 2))
+            tiles_h.append(h_t.reshape(batch, ir.stop - ir.start, ic.stop - ic.start, 6, 6))
+            tiles_b.append(b_t.reshape(batch, ir.stop - ir.start, ic.stop - ic.start, 6))
+        bands_h.append(torch.cat(tiles_h, 2) if len(tiles_h) > 1 else tiles_h[0])
+        bands_b.append(torch.cat(tiles_b, 2) if len(tiles_b) > 1 else tiles_b[0])
+    if len(bands_h) == 1:
+        return bands_h[0], bands_b[0]
     return torch.cat(bands_h, 1), torch.cat(bands_b, 1)
 
 

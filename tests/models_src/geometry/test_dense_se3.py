@@ -81,6 +81,46 @@ def test_tiling_does_not_change_the_system(tile):
     torch.testing.assert_close(grad, ref_grad, rtol=1e-12, atol=1e-9)
 
 
+def _pair_share(bands, height, width):
+    pairs = sum((ir.stop - ir.start) * (ic.stop - ic.start) * (jr.stop - jr.start) * (jc.stop - jc.start)
+                for band in bands for ir, ic, jr, jc in band)
+    return pairs / (height * width) ** 2
+
+
+@pytest.mark.parametrize("size, share, merged", [
+    ((15, 50), 0.968, True),    # 400x120 at 1/8: the windows reach nearly every pair already
+    ((12, 40), 1.0, True),      # 320x96: every tile's rectangle is the whole field
+    ((24, 80), 0.775, False),   # 640x192: the tiles save a quarter of the pairs; kept
+])
+def test_tiles_merge_into_one_pass_only_where_they_reach_nearly_every_pair(size, share, merged):
+    height, width = size
+    tiled = dense_se3.plan_tiles(height, width, (12, 20), 32, merge=False)
+    assert _pair_share(tiled, height, width) == pytest.approx(share, abs=5e-4)
+    covered = [(r, c) for band in tiled for ir, ic, _, _ in band for r in range(ir.start, ir.stop)
+               for c in range(ic.start, ic.stop)]
+    assert sorted(covered) == [(r, c) for r in range(height) for c in range(width)]
+    plan = dense_se3.plan_tiles(height, width, (12, 20), 32)
+    assert (plan == [[(slice(0, height), slice(0, width)) * 2]]) is merged
+    assert (plan == tiled) is not merged
+
+
+def test_the_merged_pass_without_grad_gives_the_tiled_system():
+    # radius 5 on 6x8 with (3, 4) tiles: the rectangles hold >= 90 % of the pairs, so no-grad merges.
+    k = intrinsics(dtype=torch.float64)
+    points = projective.backproject(random_depth(1, 6, 8, seed=3, dtype=torch.float64), k)
+    transform = se3.se3_exp(0.05 * random_twists(48, seed=4)).reshape(1, 6, 8, 4, 4)
+    target = projective.project(points, k) + 0.3 * torch.randn(1, 6, 8, 3, dtype=torch.float64)
+    weight, embedding = torch.rand(1, 6, 8, 3, dtype=torch.float64), torch.randn(1, 6, 8, 4, dtype=torch.float64)
+    args = (transform, points, target, weight, embedding, k)
+    gates = dense_se3.Gates(radius=5)
+    assert len(dense_se3.plan_tiles(6, 8, (3, 4), 5)) == 1 and len(dense_se3.plan_tiles(6, 8, (3, 4), 5, merge=False)) == 2
+    tiled = dense_se3.build_normal_equations(*args, gates=gates, tile=(3, 4))
+    with torch.no_grad():
+        merged = dense_se3.build_normal_equations(*args, gates=gates, tile=(3, 4))
+    for a, b in zip(tiled, merged):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-9)
+
+
 def test_window_radius_limits_the_pairs():
     # Radius 0: only i = j contributes, so H_i is that pixel's own J^T W J.
     args = _tiny_problem(seed=6)
