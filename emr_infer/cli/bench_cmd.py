@@ -34,13 +34,14 @@ def _label(model: str, training: object) -> str:
 def bench_table(rows) -> Table:
     """One line per measurement."""
     table = Table(title="emr bench (per pair, batch 1)")
-    for name in ("backend", "model", "size", "N", "threads", "median ms", "p90 ms", "pairs/s",
+    for name in ("backend", "model", "size", "N", "threads", "session", "median ms", "p90 ms", "pairs/s",
                  "start-up s (cold / cached)", "peak RSS MiB", "file MiB"):
-        table.add_column(name, justify="left" if name in ("backend", "model") else "right")
+        table.add_column(name, justify="left" if name in ("backend", "model", "session") else "right")
     for row in rows:
         startup = _fmt(row.startup_s, 2) + ("" if row.startup_cached_s is None else f" / {row.startup_cached_s:.2f}")
-        table.add_row(row.backend, _label(row.model, row.training), row.size, str(row.iters),
-                      str(row.threads), _fmt(row.median_ms), _fmt(row.p90_ms), _fmt(row.throughput_pairs_s, 2),
+        session = row.session if row.backend == "onnxruntime" else "-"
+        table.add_row(row.backend, _label(row.model, row.training), row.size, str(row.iters), str(row.threads),
+                      session, _fmt(row.median_ms), _fmt(row.p90_ms), _fmt(row.throughput_pairs_s, 2),
                       startup, _fmt(row.peak_rss_mb, 0), _fmt(row.model_mb))
     return table
 
@@ -85,6 +86,10 @@ def folder_table(rows) -> Table:
               help="Time a randomly initialised preset (untrained) on both backends.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of --torch-config's weights.")
 @click.option("--profile", is_flag=True, help="Also profile onnxruntime per stage (node-name prefix).")
+@click.option("--session", "sessions", multiple=True,
+              help="onnxruntime session settings, one row each (repeat to compare): key=value pairs of mode "
+                   "(sequential|parallel), inter_op, mem_pattern (0|1), arena (0|1), opt "
+                   "(disabled|basic|extended|all); default: the Predictor's.")
 @click.option("--folder", type=click.Path(exists=True, path_type=Path),
               help="Also run emr infer end to end on this folder of frames (or pair list), once per --prefetch.")
 @click.option("--pairs", type=click.IntRange(min=1), default=10, show_default=True,
@@ -97,16 +102,18 @@ def folder_table(rows) -> Table:
               help="Write the rows (one per measurement) to this JSON file.")
 def bench(model: str | None, size_text: str | None, iters: int | None, runs: int, warmup: int, threads: int | None,
           providers: str | None, torch_checkpoint: str | None, torch_config: str | None, seed: int, profile: bool,
-          folder: Path | None, pairs: int, format_text: str, prefetch_text: str, intrinsics: str | None,
+          sessions: tuple[str, ...], folder: Path | None, pairs: int, format_text: str, prefetch_text: str, intrinsics: str | None,
           json_path: Path | None) -> None:
     """Latency, throughput, start-up time and peak memory of emr inference."""
     from emr_infer.report.bench import BenchRequest, parse_size, rows_json, run_bench
+    from emr_infer.runtime.tuning import parse_tuning
     from emr_infer.atomic import atomic_write_text
 
     provider_list = tuple(p.strip() for p in providers.split(",") if p.strip()) if providers else None
     request = BenchRequest(model=model, size_wh=parse_size(size_text) if size_text else None, iters=iters, runs=runs,
                            warmup=warmup, threads=threads, providers=provider_list, torch_checkpoint=torch_checkpoint,
-                           torch_config=torch_config, seed=seed, profile=profile)
+                           torch_config=torch_config, seed=seed, profile=profile,
+                           sessions=tuple(parse_tuning(text).text() for text in sessions) or ("default",))
     console = Console()
     if not console.is_terminal:  # a log or a pipe: keep every column readable
         console = Console(width=160)

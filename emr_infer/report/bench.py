@@ -55,6 +55,8 @@ class BenchSpec:
         profile: also profile one onnxruntime run per stage.
         seed: seed of the random preset weights.
         out_dir: where the export worker writes.
+        session: onnxruntime session settings in :func:`emr_infer.runtime.tuning.parse_tuning`'s
+            text form.
     """
 
     model: str
@@ -69,6 +71,7 @@ class BenchSpec:
     profile: bool = False
     seed: int = 0
     out_dir: str | None = None
+    session: str = "default"
 
 
 @dataclass(frozen=True)
@@ -95,6 +98,7 @@ class BenchRow:
     providers: tuple[str, ...] = ()
     versions: dict[str, str] = field(default_factory=dict)
     stages: tuple[dict[str, object], ...] = ()
+    session: str = "default"
 
 
 def default_threads() -> int:
@@ -157,6 +161,8 @@ class BenchRequest:
         torch_config: preset to build with random weights instead (``compact``, ``paper``).
         seed: seed of those weights.
         profile: per-stage breakdown of the onnxruntime run.
+        sessions: onnxruntime session settings to compare, one row each (text form of
+            :func:`emr_infer.runtime.tuning.parse_tuning`).
     """
 
     model: str | None = None
@@ -170,6 +176,7 @@ class BenchRequest:
     torch_config: str | None = None
     seed: int = 0
     profile: bool = False
+    sessions: tuple[str, ...] = ("default",)
 
 
 def _check_request(request: BenchRequest) -> None:
@@ -228,10 +235,12 @@ def run_bench(request: BenchRequest, note: Callable[[str], None] = lambda messag
         else:
             model = label = str(resolve_model_path(request.model))
             checkpoint = request.torch_checkpoint
-        note(f"onnxruntime on {label}")
-        ort_spec = BenchSpec(model=model, size_wh=request.size_wh, iters=request.iters, providers=request.providers,
-                             profile=request.profile, **common)
-        rows = [_row(run_worker("onnxruntime", ort_spec), label)]
+        rows = []
+        for session in request.sessions:
+            note(f"onnxruntime on {label}, session {session}")
+            ort_spec = BenchSpec(model=model, size_wh=request.size_wh, iters=request.iters,
+                                 providers=request.providers, profile=request.profile, session=session, **common)
+            rows.append(_row(run_worker("onnxruntime", ort_spec), label))
         if checkpoint is not None:
             note(f"torch eager on {label}")
             size_wh = tuple(int(v) for v in rows[0].size.split("x"))

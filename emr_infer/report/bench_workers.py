@@ -34,6 +34,7 @@ import numpy as np
 from emr_infer.conventions import KITTI_BASELINE as BASELINE
 from emr_infer.errors import EmrError
 from emr_infer.report.bench import BenchRow, BenchSpec
+from emr_infer.runtime.tuning import parse_tuning
 
 
 def peak_rss_mb() -> float:
@@ -161,13 +162,14 @@ def _open_twice(spec: BenchSpec):
     """
     from emr_infer.runtime.predictor import Predictor
 
+    tuning = parse_tuning(spec.session)
     with tempfile.TemporaryDirectory(prefix="emr-bench-cache-") as cache:
         os.environ["EMR_CACHE_DIR"] = cache
         seconds = []
         for _ in range(2):
             predictor = None  # let the first session go before the second opens
             start = time.perf_counter()
-            predictor = Predictor(spec.model, providers=spec.providers, threads=spec.threads)
+            predictor = Predictor(spec.model, providers=spec.providers, threads=spec.threads, tuning=tuning)
             seconds.append(time.perf_counter() - start)
     return predictor, seconds[0], seconds[1]
 
@@ -201,7 +203,7 @@ def onnxruntime_worker(spec: BenchSpec) -> BenchRow:
                     iters=info.iters, threads=spec.threads, **timing_stats(times, first), startup_s=cold,
                     startup_cached_s=cached, peak_rss_mb=peak_rss_mb(), model_mb=info.path.stat().st_size / 2**20,
                     runs=spec.runs, training=info.training, providers=tuple(predictor.providers),
-                    versions=versions(), stages=stages)
+                    versions=versions(), stages=stages, session=parse_tuning(spec.session).text())
 
 
 WORKERS: dict[str, Callable[[BenchSpec], object]] = {"onnxruntime": onnxruntime_worker}

@@ -25,6 +25,7 @@ from emr_infer.geometry.camera import Intrinsics
 from emr_infer.runtime.images import load_image
 from emr_infer.runtime.resize import resize_image, resize_outputs, resize_se3_field, resize_twist
 from emr_infer.runtime.session import ModelInfo, file_sha256, open_session, read_model_info, resolve_providers
+from emr_infer.runtime.tuning import DEFAULT_TUNING, SessionTuning
 
 #: Folder of the models shipped with the package; ``--model NAME`` picks ``NAME.onnx`` here.
 BUNDLED_DIR = Path(__file__).parents[1] / "assets" / "models"
@@ -274,31 +275,34 @@ class Predictor:
             one per physical core).
         max_pixels: the largest frame (W x H) :meth:`predict` accepts (:data:`MAX_PIXELS`;
             None: no cap).
+        tuning: execution mode, allocators and optimisation level of the session
+            (:mod:`emr_infer.runtime.tuning`; speed only, never the outputs).
 
     A Predictor pickles as its model path and options (for worker processes): unpickling opens
     a new session of the same file, and refuses (EmrError) if the file changed since.
     """
 
     def __init__(self, model: str | os.PathLike | None = None, providers: Sequence[str] | None = None,
-                 threads: int | None = None, max_pixels: int | None = MAX_PIXELS):
+                 threads: int | None = None, max_pixels: int | None = MAX_PIXELS,
+                 tuning: SessionTuning = DEFAULT_TUNING):
         if max_pixels is not None and max_pixels < MIN_IMAGE_WH[0] * MIN_IMAGE_WH[1]:
             raise EmrError(f"max_pixels must be at least {MIN_IMAGE_WH[0] * MIN_IMAGE_WH[1]} "
                            f"(the smallest frame), got {max_pixels}")
         self.max_pixels = max_pixels
         path = resolve_model_path(model)
         sha256 = file_sha256(path)
-        self._options = (list(providers) if providers is not None else None, threads)
-        self.session = open_session(path, sha256, resolve_providers(providers), threads)
+        self._options = (list(providers) if providers is not None else None, threads, tuning)
+        self.session = open_session(path, sha256, resolve_providers(providers), threads, tuning)
         self.info: ModelInfo = read_model_info(self.session, path, sha256)
 
     def __getstate__(self) -> dict[str, object]:
-        providers, threads = self._options
+        providers, threads, tuning = self._options
         return {"path": str(self.info.path), "sha256": self.info.sha256, "providers": providers,
-                "threads": threads, "max_pixels": self.max_pixels}
+                "threads": threads, "max_pixels": self.max_pixels, "tuning": tuning}
 
     def __setstate__(self, state: dict[str, object]) -> None:
         self.__init__(state["path"], state["providers"], state["threads"],
-                      state.get("max_pixels", MAX_PIXELS))
+                      state.get("max_pixels", MAX_PIXELS), state.get("tuning", DEFAULT_TUNING))
         if self.info.sha256 != state["sha256"]:
             raise EmrError(f"model {state['path']} changed since this Predictor was pickled "
                            f"(sha256 {state['sha256'][:12]}... -> {self.info.sha256[:12]}...)")

@@ -30,6 +30,7 @@ import onnxruntime as ort
 
 from emr_infer.contract import CONTRACT_VERSION, INPUTS, METADATA_KEYS, OUTPUT_NAMES
 from emr_infer.errors import EmrError
+from emr_infer.runtime.tuning import DEFAULT_TUNING, SessionTuning
 
 CPU = "CPUExecutionProvider"
 #: Providers tried, in order, when none are requested (those this build has).
@@ -124,9 +125,19 @@ def resolve_providers(requested: Sequence[str] | None) -> list[str]:
     return [p for p in chosen if p != CPU] + [CPU]
 
 
-def _session_options(threads: int | None, level: ort.GraphOptimizationLevel) -> ort.SessionOptions:
+_LEVELS = {"disabled": ort.GraphOptimizationLevel.ORT_DISABLE_ALL, "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+           "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED, "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL}
+
+
+def _session_options(threads: int | None, level: ort.GraphOptimizationLevel,
+                     tuning: SessionTuning = DEFAULT_TUNING) -> ort.SessionOptions:
     options = ort.SessionOptions()
     options.intra_op_num_threads = 0 if threads is None else int(threads)
+    options.inter_op_num_threads = tuning.inter_op
+    options.execution_mode = (ort.ExecutionMode.ORT_PARALLEL if tuning.mode == "parallel"
+                              else ort.ExecutionMode.ORT_SEQUENTIAL)
+    options.enable_mem_pattern = tuning.mem_pattern
+    options.enable_cpu_mem_arena = tuning.arena
     options.graph_optimization_level = level
     options.log_severity_level = 3
     return options
@@ -195,8 +206,11 @@ def check_threads(threads: int | None) -> None:
                        f"give 1 to {cores} (or 0 for onnxruntime's default)")
 
 
-def open_session(path: Path, sha256: str, providers: list[str], threads: int | None) -> ort.InferenceSession:
-    """An onnxruntime session for ``path``, through the saved optimised graph when possible.
+def open_session(path: Path, sha256: str, providers: list[str], threads: int | None,
+                 tuning: SessionTuning = DEFAULT_TUNING) -> ort.InferenceSession:
+    """An onnxruntime session for ``path``, through the saved optimised graph when possible
+    (optimisation level ``extended`` or ``all``; below that the original file is opened at
+    the level asked for).
 
     Raises:
         EmrError: onnxruntime cannot load the file, or ``threads`` is out of range
@@ -205,17 +219,20 @@ def open_session(path: Path, sha256: str, providers: list[str], threads: int | N
     check_threads(threads)
     tag = "+".join(p.removesuffix("ExecutionProvider").lower() for p in providers)
     cached = cache_dir() / "optimized" / f"{sha256[:32]}-ort{ort.__version__}-{tag}.onnx"
-    level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    level = _LEVELS[tuning.opt]
     try:
+        if tuning.opt in ("disabled", "basic"):
+            return ort.InferenceSession(str(path), _session_options(threads, level, tuning), providers=providers)
         if cached.is_file() and not _sealed(cached, sha256):
             cached.unlink(missing_ok=True)  # not ours, stale or damaged: rebuild it
         if cached.is_file() or _save_optimised(path, cached, threads, providers, sha256):
             try:
-                return ort.InferenceSession(str(cached), _session_options(threads, level), providers=providers)
+                return ort.InferenceSession(str(cached), _session_options(threads, level, tuning),
+                                            providers=providers)
             except Exception:  # a damaged cache entry: drop it and load the original below
                 cached.unlink(missing_ok=True)
                 _seal_path(cached).unlink(missing_ok=True)
-        return ort.InferenceSession(str(path), _session_options(threads, level), providers=providers)
+        return ort.InferenceSession(str(path), _session_options(threads, level, tuning), providers=providers)
     except Exception as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise EmrError(f"onnxruntime cannot load model {path}: {first}") from err

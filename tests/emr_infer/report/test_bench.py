@@ -52,6 +52,16 @@ def test_fixture_table_is_printed(fixture_rows):
     assert "emr bench" in output and "onnxruntime" in output and "kernel time per stage" in output
 
 
+def test_one_onnxruntime_row_per_session_setting(fixture_model, tmp_path):
+    out = tmp_path / "rows.json"
+    result = run("--model", fixture_model, "--runs", 2, "--threads", 1, "--session", "default",
+                 "--session", "mode=parallel, mem_pattern=0", "--json", out)
+    assert result.exit_code == 0, result.output
+    rows = json.loads(out.read_text())
+    assert [row["session"] for row in rows] == ["default", "mode=parallel,mem_pattern=0"]
+    assert "mode=parallel" in result.output
+
+
 def test_timing_stats_golden():
     stats = timing_stats([0.001, 0.002, 0.003, 0.004, 0.005])
     assert stats["median_ms"] == pytest.approx(3.0) and stats["p90_ms"] == pytest.approx(4.6)

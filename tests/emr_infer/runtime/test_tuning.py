@@ -1,0 +1,57 @@
+"""Session tuning: the text form, its errors, the options a session gets, and unchanged outputs."""
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+
+from emr_infer.errors import EmrError
+from emr_infer.runtime.predictor import Predictor, default_intrinsics
+from emr_infer.runtime.tuning import SessionTuning, parse_tuning
+
+
+@pytest.mark.parametrize("text, tuning", [
+    ("", SessionTuning()),
+    ("default", SessionTuning()),
+    ("mode=parallel,inter_op=2", SessionTuning(mode="parallel", inter_op=2)),
+    (" mem_pattern = 0 , arena=0", SessionTuning(mem_pattern=False, arena=False)),
+    ("opt=basic", SessionTuning(opt="basic")),
+])
+def test_parse_and_print_round_trip(text, tuning):
+    assert parse_tuning(text) == tuning
+    assert parse_tuning(tuning.text()) == tuning
+
+
+def test_text_names_only_what_differs():
+    assert SessionTuning().text() == "default"
+    assert SessionTuning(mode="parallel", mem_pattern=False).text() == "mode=parallel,mem_pattern=0"
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("speed=fast", "expected key=value"),
+    ("mode", "expected key=value"),
+    ("mode=turbo", "session mode must be one of sequential, parallel"),
+    ("opt=max", "session opt must be one of"),
+    ("inter_op=two", "inter_op takes an integer"),
+    ("inter_op=-1", "inter_op must be >= 0"),
+    ("arena=yes", "arena takes 0 or 1"),
+])
+def test_bad_text_is_one_clear_error(text, fragment):
+    with pytest.raises(EmrError, match=fragment):
+        parse_tuning(text)
+
+
+@pytest.mark.parametrize("tuning", [SessionTuning(mode="parallel", inter_op=2), SessionTuning(mem_pattern=False,
+                                    arena=False), SessionTuning(opt="basic"), SessionTuning(opt="extended")])
+def test_a_tuned_session_gives_the_same_outputs(fixture_model, tmp_path, monkeypatch, tuning):
+    monkeypatch.setenv("EMR_CACHE_DIR", str(tmp_path))
+    image = np.random.default_rng(0).integers(0, 256, (80, 200, 3), dtype=np.uint8)
+    K = default_intrinsics(200, 80)
+    plain = Predictor(fixture_model, threads=1).predict(image, image[::-1].copy(), K)
+    tuned_predictor = Predictor(fixture_model, threads=1, tuning=tuning)
+    options = tuned_predictor.session.get_session_options()
+    assert options.enable_mem_pattern == tuning.mem_pattern and options.enable_cpu_mem_arena == tuning.arena
+    assert options.inter_op_num_threads == tuning.inter_op
+    assert (options.execution_mode == ort.ExecutionMode.ORT_PARALLEL) == (tuning.mode == "parallel")
+    tuned = tuned_predictor.predict(image, image[::-1].copy(), K)
+    for name in ("depth1", "flow", "scene_flow", "rigidity", "ego_motion"):
+        np.testing.assert_array_equal(getattr(tuned, name), getattr(plain, name))
