@@ -11,9 +11,9 @@ A result is a folder. Which files it holds depends on the ``--format`` groups
   pixel, 30 MB at KITTI size: only when asked for);
 - ``kitti`` (KITTI 2015 16-bit PNGs, the submission encoding): ``disp_0.png`` (disparity of
   frame 1), ``disp_1.png`` (frame-2 disparity registered to frame 1), ``flow.png``;
-- ``png`` (8-bit pictures, only when asked for): ``rigidity.png`` (gray ``round(255 p)``), ``flow_color.png``
-  (Middlebury wheel), ``rigidity_overlay.png`` (moving pixels tinted red over frame 1),
-  ``depth1_color.png`` (inverse depth), ``disp_0_color.png``;
+- ``png`` (8-bit pictures, only when asked for): ``rigidity.png`` (gray ``round(255 p)``),
+  ``flow_color.png`` (Middlebury wheel), ``rigidity_overlay.png`` (moving pixels tinted red
+  over frame 1), ``depth1_color.png`` (inverse depth), ``disp_0_color.png``;
 - ``ply``: ``points.ply``, frame 1 as a coloured point cloud with scene-flow vectors
   (:func:`emr_infer.report.visualize.write_ply`, vertex properties ``sx sy sz``).
 

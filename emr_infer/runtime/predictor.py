@@ -94,7 +94,8 @@ class Prediction:
     @functools.cached_property
     def twist_field(self) -> np.ndarray:
         """(H, W, 6) float32 twist ``[tau, phi]`` (metres, radians) of each frame-1 pixel's
-        transform: bilinear(Log T) of ``se3_model``, so ``se3_field == Exp(twist_field)``."""
+        transform: bilinear(Log T) of ``se3_model`` (``se3_exp`` of it gives ``se3_field`` to
+        float32 precision)."""
         return resize_twist(self.se3_model, self.image_size).astype(np.float32)
 
     @functools.cached_property
