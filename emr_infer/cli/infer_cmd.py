@@ -146,6 +146,30 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
                          note=lambda message: click.echo(f"emr: {message}", err=True))
 
 
+def _run_ray(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camera, formats: tuple[str, ...],
+             providers: list[str] | None, shard_text: str, max_pixels: int | None, address: str | None, cpus: int,
+             fail_fast: bool) -> BatchSummary:
+    """The same job on Ray (:func:`emr_infer.distributed.run_on_ray`), counted as :func:`_run` counts."""
+    from emr_infer import __version__
+    from emr_infer.distributed import run_on_ray
+    from emr_infer.runtime.batch import BatchSummary
+    from emr_infer.runtime.images import Shard
+
+    rows = run_on_ray(inputs, output, model=model, formats=formats, address=address, intrinsics=camera.intrinsics,
+                      baseline=camera.baseline, calib_size_wh=camera.size_wh, shard=Shard.parse(shard_text),
+                      fail_fast=fail_fast, cpus_per_actor=cpus, providers=providers, max_pixels=max_pixels,
+                      version=__version__)
+    summary = BatchSummary()
+    for row in rows:
+        if row["status"] == "written":
+            summary.written += 1
+        elif row["status"] == "skipped":
+            summary.skipped += 1
+        else:
+            summary.failed.append(f"{row['pair_id']}: {row['error']}")
+    return summary
+
+
 @click.command("infer")
 @click.argument("inputs", nargs=-1, required=True, metavar="F1 F2 | FOLDER | LIST.txt | VIDEO")
 @click.option("-o", "--output", default="emr_output", show_default=True, type=click.Path(path_type=Path),
@@ -167,9 +191,18 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
 @click.option("--prefetch", type=click.IntRange(min=0), default=2, show_default=True,
               help="Pairs decoded ahead of the model, and results queued for writing, on two threads "
                    "beside it; 0 = one pair at a time on one thread (the same results).")
+@click.option("--ray", "use_ray", is_flag=True,
+              help="Run the pairs on a Ray cluster (pip install 'emr[ray]'): a new local one, or the one at "
+                   "--ray-address (or $RAY_ADDRESS).")
+@click.option("--ray-address", help="Address of a running Ray cluster for --ray, e.g. auto or ray://head:10001.")
+@click.option("--ray-cpus", type=click.IntRange(min=1), default=1, show_default=True,
+              help="CPUs (onnxruntime threads) of each --ray actor.")
+@click.option("--fail-fast", is_flag=True,
+              help="With --ray: stop at the first bad pair (default: report it, with its reason, and go on).")
 def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: str | None, calib: str | None,
           baseline: float | None, format_text: str, threads: int | None, providers: str | None,
-          shard_text: str, max_pixels: int | None, prefetch: int) -> None:
+          shard_text: str, max_pixels: int | None, prefetch: int, use_ray: bool, ray_address: str | None,
+          ray_cpus: int, fail_fast: bool) -> None:
     """Predict depth, scene flow, optical flow, SE3 motion and rigidity for frame pairs.
 
     Inputs are two frames, a folder of frames (consecutive pairs, natural order), a text list
@@ -180,9 +213,15 @@ def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: 
     formats = parse_formats(format_text)
     camera = resolve_camera(intrinsics, calib, baseline)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers else None
+    if (ray_address or fail_fast) and not use_ray:
+        raise EmrError("--ray-address and --fail-fast go with --ray")
     with warnings_to_stderr():
-        summary = _run(inputs, output, model, camera, formats, threads, provider_list, shard_text,
-                       pixel_cap(max_pixels), prefetch)
+        if use_ray:
+            summary = _run_ray(inputs, output, model, camera, formats, provider_list, shard_text,
+                               pixel_cap(max_pixels), ray_address, ray_cpus, fail_fast)
+        else:
+            summary = _run(inputs, output, model, camera, formats, threads, provider_list, shard_text,
+                           pixel_cap(max_pixels), prefetch)
     click.echo(f"emr: {summary.written} pair(s) written, {summary.skipped} already complete, in {output}")
     if summary.failed:
         for line in summary.failed:

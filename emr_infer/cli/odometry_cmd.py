@@ -47,7 +47,7 @@ def _sequence_calib(folder: Path, camera: int) -> Camera:
 
 
 def _resolve(source: Path, camera: int | None, explicit: Camera, given: bool):
-    """(frame source, camera model, grey) for the command's input."""
+    """(frames path, frame source, camera model, grey) for the command's input."""
     from emr_infer.runtime.images import open_source
 
     chosen = sequence_camera(source, camera)
@@ -55,13 +55,13 @@ def _resolve(source: Path, camera: int | None, explicit: Camera, given: bool):
         if camera is not None:
             raise EmrError(f"--camera needs a KITTI odometry sequence folder (with image_2/ or image_0/), "
                            f"got {source}")
-        return open_source([source]), explicit, False
+        return source, open_source([source]), explicit, False
     frames = source / f"image_{chosen}"
     if given:
-        return open_source([frames]), explicit, chosen == 0
+        return frames, open_source([frames]), explicit, chosen == 0
     seq = _sequence_calib(source, chosen)
     baseline = explicit.baseline if explicit.baseline is not None else seq.baseline
-    return open_source([frames]), Camera(seq.intrinsics, baseline), chosen == 0
+    return frames, open_source([frames]), Camera(seq.intrinsics, baseline), chosen == 0
 
 
 @click.command("odometry")
@@ -77,8 +77,14 @@ def _resolve(source: Path, camera: int | None, explicit: Camera, given: bool):
               help="[SEQ_DIR] image_2 (colour, the default when present) or image_0 (grey).")
 @click.option("--threads", type=click.IntRange(min=0), help="onnxruntime intra-op threads (default: one per core).")
 @click.option("--providers", help="Execution providers in priority order, e.g. cuda,cpu (CPU is the fallback).")
+@click.option("--ray", "use_ray", is_flag=True,
+              help="Compute the pairs' ego-motion on a Ray cluster (pip install 'emr[ray]'), then chain it here.")
+@click.option("--ray-address", help="Address of a running Ray cluster for --ray (default: a new local one).")
+@click.option("--ray-cpus", type=click.IntRange(min=1), default=1, show_default=True,
+              help="CPUs (onnxruntime threads) of each --ray actor.")
 def odometry(source: Path, output: Path, model: str | None, intrinsics: str | None, calib: str | None,
-             baseline: float | None, camera: str | None, threads: int | None, providers: str | None) -> None:
+             baseline: float | None, camera: str | None, threads: int | None, providers: str | None,
+             use_ray: bool, ray_address: str | None, ray_cpus: int) -> None:
     """Estimate the camera trajectory of a frame sequence and write it as a KITTI pose file."""
     from emr_infer.cli.eval_cmd import model_progress
     from emr_infer.report.evaluate_model import sequence_trajectory
@@ -88,9 +94,17 @@ def odometry(source: Path, output: Path, model: str | None, intrinsics: str | No
     if not source.exists():
         raise EmrError(f"input not found: {source}")
     explicit = resolve_camera(intrinsics, calib, baseline)
-    frames, cam, grey = _resolve(source, None if camera is None else int(camera), explicit,
-                                 given=bool(intrinsics or calib))
+    frames_path, frames, cam, grey = _resolve(source, None if camera is None else int(camera), explicit,
+                                              given=bool(intrinsics or calib))
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers else None
+    if ray_address and not use_ray:
+        raise EmrError("--ray-address goes with --ray")
+    if use_ray:
+        poses = _ray_trajectory(frames_path, None if model in (None, "default") else model, cam, provider_list,
+                                ray_address, ray_cpus)
+        write_poses(output, poses)
+        click.echo(f"emr: {len(poses)} poses ({len(poses) - 1} pairs) written to {output}")
+        return
     with warnings_to_stderr():
         predictor = Predictor(None if model in (None, "default") else model, providers=provider_list,
                               threads=threads)
@@ -99,6 +113,24 @@ def odometry(source: Path, output: Path, model: str | None, intrinsics: str | No
                                         grey=grey, total=len(frames), progress=progress)
     write_poses(output, poses)
     click.echo(f"emr: {len(poses)} poses ({len(poses) - 1} pairs) written to {output}")
+
+
+def _ray_trajectory(frames: Path, model: str | None, cam: Camera, providers: list[str] | None,
+                    address: str | None, cpus: int):
+    """Poses chained here, in pair order, from the T_ego computed on Ray (nothing written there)."""
+    import numpy as np
+
+    from emr_infer.distributed import run_on_ray
+    from emr_infer.geometry.se3 import chain_trajectory
+
+    rows = run_on_ray([frames], None, model=model, address=address, intrinsics=cam.intrinsics,
+                      baseline=cam.baseline, calib_size_wh=cam.size_wh, cpus_per_actor=cpus, providers=providers)
+    failed = [f"{row['pair_id']}: {row['error']}" for row in rows if row["status"] == "failed"]
+    if failed:
+        raise EmrError(f"{len(failed)} pair(s) failed, so the trajectory has a gap: {'; '.join(failed)}")
+    if not rows:
+        raise EmrError("no frame pairs to chain into a trajectory")
+    return chain_trajectory(np.stack([np.asarray(row["T_ego"], np.float64) for row in rows]))
 
 
 def _checked(pairs, camera: Camera):

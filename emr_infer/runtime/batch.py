@@ -2,28 +2,58 @@
 
 :func:`run_batch` takes a frame source (:func:`emr_infer.runtime.images.open_source`), a
 :class:`~emr_infer.runtime.predictor.Predictor` and an output root, and gives each selected pair
-its result folder (:mod:`emr_infer.runtime.outputs`: atomic, resumable). The stages overlap
-(:func:`emr_infer.runtime.pipeline.staged`): the reader thread checks the pair's folder
-(skipped when complete and current), decodes the frames and builds the model's tensors; the
-caller's thread runs the model; the writer thread resizes the outputs to the frames' size and
+its result folder (:mod:`emr_infer.runtime.outputs`: atomic, resumable). The stages of one pair
+are the methods of :class:`PairWriter` (also what a Ray actor runs, :mod:`emr_infer.distributed`)
+and overlap (:func:`emr_infer.runtime.pipeline.staged`): the reader thread checks the pair's
+folder (skipped when complete and current), decodes the frames and builds the model's tensors;
+the caller's thread runs the model; the writer thread resizes the outputs to the frames' size and
 writes them. ``depth = 0`` does the same one pair at a time, with the same results.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
+from emr_infer import __version__
 from emr_infer.errors import EmrError
 from emr_infer.geometry.camera import Intrinsics
 from emr_infer.runtime.images import FileSource, FramePair, Shard, VideoSource
-from emr_infer.runtime.outputs import (DEFAULT_FORMATS, NonFiniteOutput, input_fingerprint, is_current,
+from emr_infer.runtime.outputs import (DEFAULT_FORMATS, EGO_MOTION, NonFiniteOutput, input_fingerprint, is_current,
                                        result_record, result_state, write_result)
 from emr_infer.runtime.pipeline import DEFAULT_DEPTH, staged
 from emr_infer.runtime.predictor import Predictor, PreparedPair
 
-WRITTEN, SKIPPED = "written", "skipped"
+WRITTEN, SKIPPED, FAILED = "written", "skipped", "failed"
+
+
+@dataclass(frozen=True)
+class PairTask:
+    """A pair and its camera as the user gave it: intrinsics of the frames (None: derived
+    from their size), baseline in metres (None: KITTI's), and the frame size a calibration file
+    was for (a pair of another size is an error)."""
+
+    pair: FramePair
+    intrinsics: Intrinsics | None = None
+    baseline: float | None = None
+    calib_size_wh: tuple[int, int] | None = None
+
+
+@dataclass(frozen=True)
+class PairResult:
+    """What became of one pair: ``status`` written, skipped (its folder was complete and
+    current) or failed (``error`` says why: non-finite outputs); ``ego_motion`` its (4, 4) T_ego
+    (None when failed)."""
+
+    pair_id: str
+    status: str
+    folder: Path
+    ego_motion: np.ndarray | None
+    error: str = ""
 
 
 @dataclass
@@ -40,7 +70,7 @@ class BatchSummary:
 class _Job:
     """One pair on its way through the stages; ``prepared`` None: already complete."""
 
-    pair: FramePair
+    task: PairTask
     dest: Path
     fingerprint: dict
     replace: bool
@@ -48,11 +78,89 @@ class _Job:
     raw: dict | None = None
 
 
+class PairWriter:
+    """The three stages of one pair for an output root: :meth:`read` (on any thread), :meth:`run`
+    (the model), :meth:`write` (on any thread).
+
+    Args:
+        output: parent of the pair folders, or with ``single`` the one result folder.
+        predictor: the model.
+        formats: output groups (:data:`emr_infer.runtime.outputs.FORMAT_GROUPS`).
+        single: ``output`` is the result folder itself, and non-finite outputs raise.
+        version: the toolkit version recorded in each ``emr_result.json``.
+        note: called with a one-line message when a stale result is recomputed.
+    """
+
+    def __init__(self, output: str | Path, predictor: Predictor, *, formats: Sequence[str] = DEFAULT_FORMATS,
+                 single: bool = False, version: str = __version__,
+                 note: Callable[[str], None] = lambda message: None):
+        self.output, self.predictor, self.formats = Path(output), predictor, tuple(formats)
+        self.single, self.version, self.note = single, version, note
+        info = predictor.info
+        self._model = {"path": str(info.path), "sha256": info.sha256, "iters": info.iters,
+                       "precision": info.precision, "training": info.training}
+
+    def read(self, task: PairTask) -> _Job:
+        """Check the pair's folder; decode and prepare the frames unless it is complete and current.
+
+        Raises:
+            EmrError: a folder in the way, an unreadable frame, or a frame of another size
+                than the calibration's.
+        """
+        spec = task.pair.spec
+        dest = self.output if self.single else self.output / spec.pair_id
+        state, record = result_state(dest, self.formats), result_record(dest)
+        if state == "other" and record is None:
+            raise EmrError(f"output folder {dest} exists and is not a complete result for --format "
+                           f"{','.join(self.formats)}; remove it or choose another -o")
+        given_k = None if task.intrinsics is None else task.intrinsics.as_array().tolist()
+        fingerprint = input_fingerprint(spec.first, spec.second, given_k, task.baseline, self.predictor.info.sha256)
+        job = _Job(task, dest, fingerprint, record is not None)
+        if state == "complete" and is_current(record, fingerprint):
+            return job
+        if job.replace:
+            self.note(f"{dest} holds a result of other inputs, options or model; recomputing it")
+        image1, image2 = task.pair.load()
+        size_wh = (image1.shape[1], image1.shape[0])
+        if task.calib_size_wh is not None and task.calib_size_wh != size_wh:
+            raise EmrError(f"calibration is for {task.calib_size_wh[0]}x{task.calib_size_wh[1]} images but "
+                           f"{spec.first} is {size_wh[0]}x{size_wh[1]}")
+        job.prepared = self.predictor.prepare(image1, image2, task.intrinsics, task.baseline)
+        return job
+
+    def run(self, job: _Job) -> _Job:
+        """The model on a read pair (nothing for a skipped one)."""
+        if job.prepared is not None:
+            job.raw = self.predictor.run_prepared(job.prepared)
+        return job
+
+    def write(self, job: _Job) -> PairResult:
+        """Write the pair's folder (atomically), or read back the T_ego of a skipped one."""
+        spec = job.task.pair.spec
+        if job.prepared is None:
+            return PairResult(spec.pair_id, SKIPPED, job.dest, read_ego_motion(job.dest))
+        info = {"emr_version": self.version, "pair_id": spec.pair_id, "frame1": spec.first, "frame2": spec.second,
+                "inputs": job.fingerprint, "model": self._model}
+        prediction = self.predictor.finish(job.prepared, job.raw)
+        try:
+            write_result(job.dest, prediction, job.prepared.image1, self.formats, info, replace=job.replace)
+        except NonFiniteOutput as err:
+            if self.single:
+                raise
+            return PairResult(spec.pair_id, FAILED, job.dest, None, str(err))
+        return PairResult(spec.pair_id, WRITTEN, job.dest, np.asarray(prediction.ego_motion, np.float64))
+
+
+def read_ego_motion(folder: Path) -> np.ndarray:
+    """The (4, 4) T_ego of a result folder's ``ego_motion.json``."""
+    return np.asarray(json.loads((Path(folder) / EGO_MOTION).read_text())["T_ego"], np.float64)
+
+
 def run_batch(source: FileSource | VideoSource, output: str | Path, predictor: Predictor, *,
               intrinsics: Intrinsics | None = None, baseline: float | None = None,
               calib_size_wh: tuple[int, int] | None = None, formats: Sequence[str] = DEFAULT_FORMATS,
-              shard: Shard = Shard(), depth: int = DEFAULT_DEPTH, version: str = "",
-              on_pair: Callable[[str], None] = lambda outcome: None,
+              shard: Shard = Shard(), depth: int = DEFAULT_DEPTH, version: str = __version__,
+              on_pair: Callable[[PairResult], None] = lambda result: None,
               note: Callable[[str], None] = lambda message: None) -> BatchSummary:
     """Write the result folder of every pair of ``source`` that ``shard`` selects.
 
@@ -63,74 +171,28 @@ def run_batch(source: FileSource | VideoSource, output: str | Path, predictor: P
         predictor: the model.
         intrinsics: of the frames (None: derived from each pair's size, with a warning).
         baseline: metres (None: KITTI's 0.54).
-        calib_size_wh: the frame size a calibration file was for; a pair of another size
-            is an error.
+        calib_size_wh: the frame size a calibration file was for.
         formats: output groups (:data:`emr_infer.runtime.outputs.FORMAT_GROUPS`).
         shard: which pairs.
         depth: pairs read ahead of the model and queued for writing (0: one at a time).
         version: the toolkit version recorded in each ``emr_result.json``.
-        on_pair: called on the caller's thread with each pair's outcome in order
-            (``written``, ``skipped`` or a failure line).
+        on_pair: called on the caller's thread with each pair's :class:`PairResult`, in order.
         note: called with a one-line message when a stale result is recomputed.
 
     Raises:
         EmrError: an unreadable frame, a folder in the way, a calibration of another frame
             size, or (two files only) non-finite outputs; the pairs before it are written.
     """
-    output = Path(output)
     single = isinstance(source, FileSource) and source.kind == "pair"
-    given_k = None if intrinsics is None else intrinsics.as_array().tolist()
-    model_record = {"path": str(predictor.info.path), "sha256": predictor.info.sha256, "iters": predictor.info.iters,
-                    "precision": predictor.info.precision, "training": predictor.info.training}
-
-    def read(pair: FramePair) -> _Job:
-        dest = output if single else output / pair.spec.pair_id
-        state, record = result_state(dest, formats), result_record(dest)
-        if state == "other" and record is None:
-            raise EmrError(f"output folder {dest} exists and is not a complete result for --format "
-                           f"{','.join(formats)}; remove it or choose another -o")
-        fingerprint = input_fingerprint(pair.spec.first, pair.spec.second, given_k, baseline,
-                                        predictor.info.sha256)
-        job = _Job(pair, dest, fingerprint, record is not None)
-        if state == "complete" and is_current(record, fingerprint):
-            return job
-        if job.replace:
-            note(f"{dest} holds a result of other inputs, options or model; recomputing it")
-        image1, image2 = pair.load()
-        size_wh = (image1.shape[1], image1.shape[0])
-        if calib_size_wh is not None and calib_size_wh != size_wh:
-            raise EmrError(f"calibration is for {calib_size_wh[0]}x{calib_size_wh[1]} images but "
-                           f"{pair.spec.first} is {size_wh[0]}x{size_wh[1]}")
-        job.prepared = predictor.prepare(image1, image2, intrinsics, baseline)
-        return job
-
-    def run(job: _Job) -> _Job:
-        if job.prepared is not None:
-            job.raw = predictor.run_prepared(job.prepared)
-        return job
-
-    def write(job: _Job) -> str:
-        if job.prepared is None:
-            return SKIPPED
-        spec = job.pair.spec
-        info = {"emr_version": version, "pair_id": spec.pair_id, "frame1": spec.first, "frame2": spec.second,
-                "inputs": job.fingerprint, "model": model_record}
-        try:
-            write_result(job.dest, predictor.finish(job.prepared, job.raw), job.prepared.image1, formats, info,
-                         replace=job.replace)
-        except NonFiniteOutput as err:
-            if single:
-                raise
-            return f"{spec.pair_id}: {err}"
-        return WRITTEN
-
+    writer = PairWriter(output, predictor, formats=formats, single=single, version=version, note=note)
+    tasks = (PairTask(pair, intrinsics, baseline, calib_size_wh) for pair in source.pairs(shard))
     summary = BatchSummary()
-    for outcome in staged(source.pairs(shard), read, run, write, depth):
-        if outcome == WRITTEN:
+    for result in staged(tasks, writer.read, writer.run, writer.write, depth):
+        if result.status == WRITTEN:
             summary.written += 1
-        elif outcome == SKIPPED:
+        elif result.status == SKIPPED:
             summary.skipped += 1
         else:
-            summary.failed.append(outcome)
-        on_pair(outcome)
+            summary.failed.append(f"{result.pair_id}: {result.error}")
+        on_pair(result)
     return summary
