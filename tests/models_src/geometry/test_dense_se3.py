@@ -64,15 +64,20 @@ def test_normal_equations_match_pairwise_oracle():
     torch.testing.assert_close(grad[0], ref_grad, rtol=1e-10, atol=1e-8)
 
 
+def _random_field(height: int, width: int, seed: int):
+    """A float64 problem on a height x width field: small random motions, noisy targets."""
+    k = intrinsics(dtype=torch.float64)
+    points = projective.backproject(random_depth(1, height, width, seed=seed, dtype=torch.float64), k)
+    transform = se3.se3_exp(0.05 * random_twists(height * width, seed=seed + 1)).reshape(1, height, width, 4, 4)
+    target = projective.project(points, k) + 0.3 * torch.randn(1, height, width, 3, dtype=torch.float64)
+    weight = torch.rand(1, height, width, 3, dtype=torch.float64)
+    return transform, points, target, weight, torch.randn(1, height, width, 4, dtype=torch.float64), k
+
+
 @pytest.mark.parametrize("tile", [(1, 1), (2, 3), (5, 4), (12, 7)])
 def test_tiling_does_not_change_the_system(tile):
     # radius 2 on 12x7: the rectangles of j are cut in both directions, differently per tile.
-    k = intrinsics(dtype=torch.float64)
-    points = projective.backproject(random_depth(1, 12, 7, seed=1, dtype=torch.float64), k)
-    transform = se3.se3_exp(0.05 * random_twists(84, seed=2)).reshape(1, 12, 7, 4, 4)
-    target = projective.project(points, k) + 0.3 * torch.randn(1, 12, 7, 3, dtype=torch.float64)
-    weight, embedding = torch.rand(1, 12, 7, 3, dtype=torch.float64), torch.randn(1, 12, 7, 4, dtype=torch.float64)
-    args = (transform, points, target, weight, embedding, k)
+    args = _random_field(12, 7, seed=1)
     gates = dense_se3.Gates(radius=2)
     hess, grad = dense_se3.build_normal_equations(*args, gates=gates, tile=tile)
     # One tile with the radius past the grid: every j in one block, the window mask alone.
@@ -106,14 +111,10 @@ def test_tiles_merge_into_one_pass_only_where_they_reach_nearly_every_pair(size,
 
 def test_the_merged_pass_without_grad_gives_the_tiled_system():
     # radius 5 on 6x8 with (3, 4) tiles: the rectangles hold >= 90 % of the pairs, so no-grad merges.
-    k = intrinsics(dtype=torch.float64)
-    points = projective.backproject(random_depth(1, 6, 8, seed=3, dtype=torch.float64), k)
-    transform = se3.se3_exp(0.05 * random_twists(48, seed=4)).reshape(1, 6, 8, 4, 4)
-    target = projective.project(points, k) + 0.3 * torch.randn(1, 6, 8, 3, dtype=torch.float64)
-    weight, embedding = torch.rand(1, 6, 8, 3, dtype=torch.float64), torch.randn(1, 6, 8, 4, dtype=torch.float64)
-    args = (transform, points, target, weight, embedding, k)
+    args = _random_field(6, 8, seed=3)
     gates = dense_se3.Gates(radius=5)
-    assert len(dense_se3.plan_tiles(6, 8, (3, 4), 5)) == 1 and len(dense_se3.plan_tiles(6, 8, (3, 4), 5, merge=False)) == 2
+    assert len(dense_se3.plan_tiles(6, 8, (3, 4), 5)) == 1
+    assert len(dense_se3.plan_tiles(6, 8, (3, 4), 5, merge=False)) == 2
     tiled = dense_se3.build_normal_equations(*args, gates=gates, tile=(3, 4))
     with torch.no_grad():
         merged = dense_se3.build_normal_equations(*args, gates=gates, tile=(3, 4))
