@@ -169,7 +169,8 @@ class PairPredictor:
                             None if math.isnan(float(batch["baseline"][i])) else float(batch["baseline"][i]),
                             size if size[0] > 0 else None)
             if self.writer is None:
-                prediction = self._predict(task)
+                image1, image2 = task.pair.load()
+                prediction = self.predictor.predict(image1, image2, task.intrinsics, task.baseline)
                 return index, pair_id, "computed", "", "", np.asarray(prediction.ego_motion, np.float64)
             result = self.writer.write(self.writer.run(self.writer.read(task)))
             T = result.ego_motion if result.ego_motion is not None else nan
@@ -178,11 +179,6 @@ class PairPredictor:
             if self.fail_fast:
                 raise
             return index, pair_id, "failed", str(err), "", nan
-
-    def _predict(self, task):  # noqa: ANN001, ANN202 - a PairTask -> Prediction
-        image1, image2 = task.pair.load()
-        prepared = self.predictor.prepare(image1, image2, task.intrinsics, task.baseline)
-        return self.predictor.finish(prepared, self.predictor.run_prepared(prepared))
 
     def _frames(self, batch: dict[str, np.ndarray], i: int) -> tuple[np.ndarray, np.ndarray]:
         if "image1" in batch:
