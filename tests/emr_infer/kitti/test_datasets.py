@@ -150,13 +150,13 @@ def test_real_odometry_samples():
     assert odo.sequences == ["00", "01"]
     assert odo.frames(0) == [0, 1, 2, 3]
     assert odo.frames(1, camera=0) == list(range(51))  # sequence 01: grey left camera only
-    assert odo.poses(1).shape == (1101, 4, 4)
+    assert odo.poses(1).shape == (101, 4, 4)  # the first 101 rows are shipped
     assert odo.calib(1).baseline(camera=0) == pytest.approx(0.5372, abs=1e-4)
     pairs = odo.stereo_pairs("00")
     assert [p.key for p in pairs] == ["00 000000", "00 000001", "00 000002"]
     assert pairs[2].right_t1 == ODOMETRY_SAMPLES / "sequences" / "00" / "image_3" / "000003.png"
     assert png.png_size(pairs[0].left_t) == (1241, 376)
-    assert odo.poses(0).shape == (4541, 4, 4)
+    assert odo.poses(0).shape == (101, 4, 4)
     with pytest.raises(EmrError, match="calib.txt"):
         odo.calib(0)  # the sample has no calib.txt
 
