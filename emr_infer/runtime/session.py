@@ -9,7 +9,9 @@
   valid); sessions are then opened from the saved graph with ``ORT_ENABLE_ALL`` so only the
   CPU-specific layout passes run at start-up. Each saved graph is sealed by a ``.sha256`` file
   beside it (its own hash and its source model's); a graph whose seal is missing or does not
-  match (damaged, stale, or put there by anything else) is rebuilt, never run.
+  match (damaged, stale, or put there by anything else) is rebuilt, never run. Providers that
+  compile the graph into their own nodes (OpenVINO, TensorRT, ...: anything but CPU and CUDA)
+  cannot be saved so; they open the model file itself.
 - The metadata (:data:`emr_infer.contract.METADATA_KEYS`) must carry this runtime's contract
   version, a positive input size matching the graph's image inputs, and every contract
   output; anything else is refused with a one-line EmrError.
@@ -35,6 +37,8 @@ from emr_infer.runtime.tuning import DEFAULT_TUNING, SessionTuning
 CPU = "CPUExecutionProvider"
 #: Providers tried, in order, when none are requested (those this build has).
 PREFERRED_PROVIDERS = ("CUDAExecutionProvider", CPU)
+#: Providers whose optimised graph onnxruntime can save (the others compile nodes of their own).
+SAVABLE_PROVIDERS = frozenset(PREFERRED_PROVIDERS)
 
 
 class ProviderFallbackWarning(UserWarning):
@@ -209,8 +213,9 @@ def check_threads(threads: int | None) -> None:
 def open_session(path: Path, sha256: str, providers: list[str], threads: int | None,
                  tuning: SessionTuning = DEFAULT_TUNING) -> ort.InferenceSession:
     """An onnxruntime session for ``path``, through the saved optimised graph when possible
-    (optimisation level ``extended`` or ``all``; below that the original file is opened at
-    the level asked for).
+    (optimisation level ``extended`` or ``all``, CPU and CUDA providers; below that level, or
+    with a provider that compiles its own nodes, the original file is opened at the level
+    asked for).
 
     Raises:
         EmrError: onnxruntime cannot load the file, or ``threads`` is out of range
@@ -221,7 +226,7 @@ def open_session(path: Path, sha256: str, providers: list[str], threads: int | N
     cached = cache_dir() / "optimized" / f"{sha256[:32]}-ort{ort.__version__}-{tag}.onnx"
     level = _LEVELS[tuning.opt]
     try:
-        if tuning.opt in ("disabled", "basic"):
+        if tuning.opt in ("disabled", "basic") or not SAVABLE_PROVIDERS.issuperset(providers):
             return ort.InferenceSession(str(path), _session_options(threads, level, tuning), providers=providers)
         if cached.is_file() and not _sealed(cached, sha256):
             cached.unlink(missing_ok=True)  # not ours, stale or damaged: rebuild it

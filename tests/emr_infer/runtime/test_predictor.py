@@ -185,6 +185,21 @@ def test_optimised_graph_is_saved_once_and_a_damaged_one_rebuilt(tmp_path, monke
     assert again.predict(image, image, default_intrinsics(320, 96)).depth1.shape == (96, 320)
 
 
+@pytest.mark.skipif("AzureExecutionProvider" not in ort.get_available_providers(),
+                    reason="this onnxruntime build has no provider besides CPU")
+def test_a_provider_other_than_cpu_and_cuda_opens_the_model_file_itself(tmp_path, monkeypatch):
+    # OpenVINO (and TensorRT...) compile nodes of their own, which onnxruntime cannot save:
+    # their sessions open the model file without the saved graph. Azure stands in for them here.
+    pytest.importorskip("onnx")
+    monkeypatch.setenv("EMR_CACHE_DIR", str(tmp_path / "cache"))
+    path = build_fixture_model(tmp_path / "m.onnx")
+    predictor = Predictor(path, providers=["azure"], threads=1)
+    assert predictor.providers == ["AzureExecutionProvider", CPU]
+    assert not (cache_dir() / "optimized").exists()
+    image = np.zeros((96, 320, 3), np.uint8)
+    assert predictor.predict(image, image, default_intrinsics(320, 96)).depth1.shape == (96, 320)
+
+
 def test_a_graph_planted_in_the_cache_is_not_used(tmp_path, monkeypatch):
     pytest.importorskip("onnx")
     monkeypatch.setenv("EMR_CACHE_DIR", str(tmp_path / "cache"))
