@@ -24,9 +24,10 @@ SAMPLES = Path(__file__).resolve().parents[3] / "samples" / "kitti" / "scene_flo
 PAIR = (SAMPLES / "000000_10.png", SAMPLES / "000000_11.png")
 GOLDEN = Path(__file__).with_name("golden_bundled_000000.npz")
 ROOT = Path(__file__).resolve().parents[3]
-#: The torch weights the bundled model was exported from (see MODEL.md): retired from the tree
-#: to make room for the compact_v2 run's checkpoint, so read from this commit.
-WEIGHTS_COMMIT, WEIGHTS_PATH = "72e60a9", "docs/training/compact_v1/final.pt"
+#: The torch weights the bundled model was exported from (see MODEL.md): the compact_v2 run's
+#: packed checkpoint at the end of run r10 (step 2900), which later periods replace in the tree,
+#: so read from the commit that holds it.
+WEIGHTS_COMMIT, WEIGHTS_PATH = "47b8ebbf8a08", "docs/training/compact_v2/last.pt"
 
 #: Model-size outputs kept in the golden file.
 KEPT = ("depth1", "disparity2", "flow", "rigidity", "depth_change", "ego_motion")
