@@ -50,17 +50,15 @@ def _ray():
 
 
 def kitti_frames(folder: Path) -> tuple[Path, Intrinsics | None, float | None, tuple[int, int] | None]:
-    """(frames folder, intrinsics, baseline, calibrated size) of a KITTI odometry sequence or raw
-    drive folder; ``(folder, None, None, None)`` for any other input."""
-    from emr_infer.kitti.calib import RawCalib, read_odometry_calib
+    """(frames folder, intrinsics, baseline, calibrated size) of a KITTI odometry sequence
+    (its ``image_2``, else ``image_0``, and ``calib.txt``; :func:`emr_infer.kitti.calib.sequence_camera`)
+    or raw drive folder (``image_02/data`` and its date folder's ``calib_cam_to_cam.txt``);
+    ``(folder, None, None, None)`` for any other input."""
+    from emr_infer.kitti.calib import RawCalib, sequence_calib, sequence_camera
 
-    for camera in (2, 0):
-        if (folder / f"image_{camera}").is_dir():
-            calib = folder / "calib.txt"
-            if not calib.is_file():
-                return folder / f"image_{camera}", None, None, None
-            odometry = read_odometry_calib(calib)
-            return folder / f"image_{camera}", odometry.intrinsics(camera), odometry.baseline(camera), None
+    camera = sequence_camera(folder)
+    if camera is not None:
+        return (folder / f"image_{camera}", *sequence_calib(folder, camera), None)
     if (folder / "image_02" / "data").is_dir():
         calib = folder.parent / "calib_cam_to_cam.txt"
         if not calib.is_file():

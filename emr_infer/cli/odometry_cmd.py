@@ -17,34 +17,7 @@ import click
 
 from emr_infer.cli.infer_cmd import Camera, resolve_camera, warnings_to_stderr
 from emr_infer.errors import EmrError
-
-#: KITTI odometry cameras this command reads from a sequence folder: left colour, left grey.
-SEQUENCE_CAMERAS = (2, 0)
-
-
-def sequence_camera(folder: Path, camera: int | None) -> int | None:
-    """The camera of a KITTI odometry sequence folder (``image_2`` first, then ``image_0``),
-    or None when ``folder`` is not one."""
-    if not folder.is_dir():
-        return None
-    present = [c for c in SEQUENCE_CAMERAS if (folder / f"image_{c}").is_dir()]
-    if camera is not None:
-        if camera not in present:
-            raise EmrError(f"{folder} has no image_{camera}/ folder")
-        return camera
-    return present[0] if present else None
-
-
-def _sequence_calib(folder: Path, camera: int) -> Camera:
-    """Intrinsics and baseline of ``camera`` from the sequence's ``calib.txt`` (empty if absent)."""
-    from emr_infer.kitti.calib import read_odometry_calib
-
-    path = folder / "calib.txt"
-    if not path.is_file():
-        return Camera()
-    calib = read_odometry_calib(path)
-    return Camera(calib.intrinsics(camera), calib.baseline(camera))
-
+from emr_infer.kitti.calib import sequence_calib, sequence_camera
 
 def _resolve(source: Path, camera: int | None, explicit: Camera, given: bool):
     """(frames path, frame source, camera model, grey) for the command's input."""
@@ -59,9 +32,9 @@ def _resolve(source: Path, camera: int | None, explicit: Camera, given: bool):
     frames = source / f"image_{chosen}"
     if given:
         return frames, open_source([frames]), explicit, chosen == 0
-    seq = _sequence_calib(source, chosen)
-    baseline = explicit.baseline if explicit.baseline is not None else seq.baseline
-    return frames, open_source([frames]), Camera(seq.intrinsics, baseline), chosen == 0
+    seq_intrinsics, seq_baseline = sequence_calib(source, chosen)
+    baseline = explicit.baseline if explicit.baseline is not None else seq_baseline
+    return frames, open_source([frames]), Camera(seq_intrinsics, baseline), chosen == 0
 
 
 @click.command("odometry")

@@ -219,3 +219,35 @@ def write_odometry_calib(path: str | os.PathLike, calib: OdometryCalib) -> Path:
     if calib.Tr is not None:
         lines.append(_row("Tr", calib.Tr))
     return atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+#: Left cameras of a KITTI odometry sequence folder, in the order they are preferred: colour, grey.
+SEQUENCE_CAMERAS = (2, 0)
+
+
+def sequence_camera(folder: str | os.PathLike, camera: int | None = None) -> int | None:
+    """The camera of a KITTI odometry sequence folder (``image_2`` first, then ``image_0``),
+    or None when ``folder`` is not one.
+
+    Raises:
+        EmrError: ``camera`` is asked for and the folder has no ``image_<camera>/``.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return None
+    present = [c for c in SEQUENCE_CAMERAS if (folder / f"image_{c}").is_dir()]
+    if camera is not None:
+        if camera not in present:
+            raise EmrError(f"{folder} has no image_{camera}/ folder")
+        return camera
+    return present[0] if present else None
+
+
+def sequence_calib(folder: str | os.PathLike, camera: int) -> tuple[Intrinsics | None, float | None]:
+    """(intrinsics, baseline) of ``camera`` from an odometry sequence's ``calib.txt``;
+    (None, None) when the folder has none."""
+    path = Path(folder) / "calib.txt"
+    if not path.is_file():
+        return None, None
+    calib = read_odometry_calib(path)
+    return calib.intrinsics(camera), calib.baseline(camera)

@@ -127,3 +127,20 @@ def test_odometry_calib_missing_matrix(tmp_path):
     path.write_text(ODOMETRY_CALIB.split("P3")[0])
     with pytest.raises(EmrError, match="no P3"):
         calib.read_odometry_calib(path)
+
+
+def test_sequence_camera_and_calibration_of_the_sample_sequences(tmp_path):
+    from tests.emr_infer.kitti.fake_kitti import ODOMETRY_SAMPLES
+
+    seq00, seq01 = ODOMETRY_SAMPLES / "sequences" / "00", ODOMETRY_SAMPLES / "sequences" / "01"
+    assert calib.sequence_camera(seq00) == 2  # image_2 and image_3: colour first
+    assert calib.sequence_camera(seq01) == 0  # grey image_0 only
+    assert calib.sequence_camera(seq01, 0) == 0
+    with pytest.raises(EmrError, match="no image_2/ folder"):
+        calib.sequence_camera(seq01, 2)
+    assert calib.sequence_camera(tmp_path) is None  # a folder without image_2/ or image_0/
+    assert calib.sequence_camera(tmp_path / "absent") is None
+    intrinsics, baseline = calib.sequence_calib(seq01, 0)
+    assert baseline == pytest.approx(0.5372, abs=1e-4)
+    assert intrinsics.fx == pytest.approx(calib.read_odometry_calib(seq01 / "calib.txt").P[0][0, 0])
+    assert calib.sequence_calib(seq00, 2) == (None, None)  # the sample has no calib.txt
