@@ -167,7 +167,7 @@ class PairPredictor:
                             None if math.isnan(float(batch["baseline"][i])) else float(batch["baseline"][i]),
                             size if size[0] > 0 else None)
             if self.writer is None:
-                image1, image2 = task.pair.load()
+                image1, image2 = task.load()
                 prediction = self.predictor.predict(image1, image2, task.intrinsics, task.baseline)
                 return index, pair_id, "computed", "", "", np.asarray(prediction.ego_motion, np.float64)
             result = self.writer.write(self.writer.run(self.writer.read(task)))

@@ -42,6 +42,19 @@ class PairTask:
     baseline: float | None = None
     calib_size_wh: tuple[int, int] | None = None
 
+    def load(self) -> tuple[np.ndarray, np.ndarray]:
+        """The pair's two frames, decoded.
+
+        Raises:
+            EmrError: an unreadable frame, or a frame of another size than the calibration's.
+        """
+        image1, image2 = self.pair.load()
+        size_wh = (image1.shape[1], image1.shape[0])
+        if self.calib_size_wh is not None and self.calib_size_wh != size_wh:
+            raise EmrError(f"calibration is for {self.calib_size_wh[0]}x{self.calib_size_wh[1]} images but "
+                           f"{self.pair.spec.first} is {size_wh[0]}x{size_wh[1]}")
+        return image1, image2
+
 
 @dataclass(frozen=True)
 class PairResult:
@@ -120,11 +133,7 @@ class PairWriter:
             return job
         if job.replace:
             self.note(f"{dest} holds a result of other inputs, options or model; recomputing it")
-        image1, image2 = task.pair.load()
-        size_wh = (image1.shape[1], image1.shape[0])
-        if task.calib_size_wh is not None and task.calib_size_wh != size_wh:
-            raise EmrError(f"calibration is for {task.calib_size_wh[0]}x{task.calib_size_wh[1]} images but "
-                           f"{spec.first} is {size_wh[0]}x{size_wh[1]}")
+        image1, image2 = task.load()
         job.prepared = self.predictor.prepare(image1, image2, task.intrinsics, task.baseline)
         return job
 

@@ -15,6 +15,7 @@ ray = pytest.importorskip("ray")
 
 from emr_infer.cli import main  # noqa: E402
 from emr_infer.distributed import PairPredictor, pair_rows, run_on_ray  # noqa: E402
+from emr_infer.geometry.camera import Intrinsics  # noqa: E402
 from emr_infer.runtime.batch import read_ego_motion  # noqa: E402
 from emr_infer.runtime.images import Shard  # noqa: E402
 
@@ -149,6 +150,18 @@ def test_without_an_output_root_the_columns_hold_each_pairs_motion(cluster, refe
     for a, b in zip(computed, written):
         np.testing.assert_array_equal(a["T_ego"], read_ego_motion(Path(b["folder"])))
         assert a["twist"].shape == (6,) and np.isfinite(a["twist"]).all()
+
+
+def test_the_columns_refuse_a_frame_of_another_size_than_the_calibration(fixture_model, tmp_path):
+    # The calibration check of the written mode holds without an output root too (the class is
+    # called here outside Ray, as map_batches would call it).
+    frames = _frames(tmp_path / "frames", count=2)  # 200x80 frames
+    rows = pair_rows([frames], intrinsics=Intrinsics(100.0, 100.0, 99.5, 39.5), baseline=0.5,
+                     calib_size_wh=(1242, 375))
+    batch = {key: np.array([row[key] for row in rows]) for key in rows[0]}
+    out = PairPredictor(str(fixture_model))(batch)
+    assert list(out["status"]) == ["failed"] and "calibration is for 1242x375 images" in out["error"][0]
+    assert np.isnan(out["T_ego"]).all()
 
 
 def test_odometry_on_ray_chains_the_poses_of_the_sequential_run(cluster, reference, fixture_model, tmp_path):
