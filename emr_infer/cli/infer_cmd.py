@@ -126,7 +126,7 @@ def pixel_cap(option: int | None) -> int | None:
 
 def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camera, formats: tuple[str, ...],
          threads: int | None, providers: list[str] | None, shard_text: str,
-         max_pixels: int | None, depth: int) -> BatchSummary:
+         max_pixels: int | None, depth: int, float16: bool = False) -> BatchSummary:
     """Run the pairs (:func:`emr_infer.runtime.batch.run_batch`) with a progress bar; returns
     its :class:`~emr_infer.runtime.batch.BatchSummary`."""
     from emr_infer import __version__
@@ -143,12 +143,12 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
         return run_batch(source, output, predictor, intrinsics=camera.intrinsics, baseline=camera.baseline,
                          calib_size_wh=camera.size_wh, formats=formats, shard=shard, depth=depth,
                          version=__version__, on_pair=lambda outcome: progress.advance(task),
-                         note=lambda message: click.echo(f"emr: {message}", err=True))
+                         note=lambda message: click.echo(f"emr: {message}", err=True), float16=float16)
 
 
 def _run_ray(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camera, formats: tuple[str, ...],
              providers: list[str] | None, shard_text: str, max_pixels: int | None, address: str | None, cpus: int,
-             fail_fast: bool) -> BatchSummary:
+             fail_fast: bool, float16: bool = False) -> BatchSummary:
     """The same job on Ray (:func:`emr_infer.distributed.run_on_ray`), counted as :func:`_run` counts."""
     from emr_infer import __version__
     from emr_infer.distributed import run_on_ray
@@ -158,7 +158,7 @@ def _run_ray(inputs: tuple[str, ...], output: Path, model: str | None, camera: C
     rows = run_on_ray(inputs, output, model=model, formats=formats, address=address, intrinsics=camera.intrinsics,
                       baseline=camera.baseline, calib_size_wh=camera.size_wh, shard=Shard.parse(shard_text),
                       fail_fast=fail_fast, cpus_per_actor=cpus, providers=providers, max_pixels=max_pixels,
-                      version=__version__)
+                      version=__version__, float16=float16)
     summary = BatchSummary()
     for row in rows:
         if row["status"] == "written":
@@ -181,6 +181,9 @@ def _run_ray(inputs: tuple[str, ...], output: Path, model: str | None, camera: C
 @click.option("--format", "format_text", default="npz,kitti", show_default=True,
               help="Output groups: npz (arrays, the SE3 field as twists), se3 (the 4x4 field), kitti (16-bit "
                    "PNGs), png (pictures), ply (point cloud); comma separated.")
+@click.option("--float16", is_flag=True,
+              help="Write the .npy arrays as float16: half the bytes, each value within 2^-11 (0.049 %) of "
+                   "its float32, e.g. 4 cm at 80 m.")
 @click.option("--threads", type=int, help="onnxruntime intra-op threads (default: one per core).")
 @click.option("--providers", help="Execution providers in priority order, e.g. cuda,cpu (CPU is the fallback).")
 @click.option("--shard", "shard_text", default="0/1", show_default=True,
@@ -200,7 +203,7 @@ def _run_ray(inputs: tuple[str, ...], output: Path, model: str | None, camera: C
 @click.option("--fail-fast", is_flag=True,
               help="With --ray: stop at the first bad pair (default: report it, with its reason, and go on).")
 def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: str | None, calib: str | None,
-          baseline: float | None, format_text: str, threads: int | None, providers: str | None,
+          baseline: float | None, format_text: str, float16: bool, threads: int | None, providers: str | None,
           shard_text: str, max_pixels: int | None, prefetch: int, use_ray: bool, ray_address: str | None,
           ray_cpus: int, fail_fast: bool) -> None:
     """Predict depth, scene flow, optical flow, SE3 motion and rigidity for frame pairs.
@@ -218,10 +221,10 @@ def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: 
     with warnings_to_stderr():
         if use_ray:
             summary = _run_ray(inputs, output, model, camera, formats, provider_list, shard_text,
-                               pixel_cap(max_pixels), ray_address, ray_cpus, fail_fast)
+                               pixel_cap(max_pixels), ray_address, ray_cpus, fail_fast, float16=float16)
         else:
             summary = _run(inputs, output, model, camera, formats, threads, provider_list, shard_text,
-                           pixel_cap(max_pixels), prefetch)
+                           pixel_cap(max_pixels), prefetch, float16=float16)
     click.echo(f"emr: {summary.written} pair(s) written, {summary.skipped} already complete, in {output}")
     if summary.failed:
         for line in summary.failed:

@@ -102,13 +102,14 @@ class PairWriter:
         single: ``output`` is the result folder itself, and non-finite outputs raise.
         version: the toolkit version recorded in each ``emr_result.json``.
         note: called with a one-line message when a stale result is recomputed.
+        float16: the ``.npy`` arrays as float16 (:data:`emr_infer.runtime.outputs.FLOAT16_NOTE`).
     """
 
     def __init__(self, output: str | Path, predictor: Predictor, *, formats: Sequence[str] = DEFAULT_FORMATS,
                  single: bool = False, version: str = __version__,
-                 note: Callable[[str], None] = lambda message: None):
+                 note: Callable[[str], None] = lambda message: None, float16: bool = False):
         self.output, self.predictor, self.formats = Path(output), predictor, tuple(formats)
-        self.single, self.version, self.note = single, version, note
+        self.single, self.version, self.note, self.float16 = single, version, note, float16
         info = predictor.info
         self._model = {"path": str(info.path), "sha256": info.sha256, "iters": info.iters,
                        "precision": info.precision, "training": info.training}
@@ -127,7 +128,8 @@ class PairWriter:
             raise EmrError(f"output folder {dest} exists and is not a complete result for --format "
                            f"{','.join(self.formats)}; remove it or choose another -o")
         given_k = None if task.intrinsics is None else task.intrinsics.as_array().tolist()
-        fingerprint = input_fingerprint(spec.first, spec.second, given_k, task.baseline, self.predictor.info.sha256)
+        fingerprint = input_fingerprint(spec.first, spec.second, given_k, task.baseline, self.predictor.info.sha256,
+                                        self.float16)
         job = _Job(task, dest, fingerprint, record is not None)
         if state == "complete" and is_current(record, fingerprint):
             return job
@@ -152,7 +154,8 @@ class PairWriter:
                 "inputs": job.fingerprint, "model": self._model}
         prediction = self.predictor.finish(job.prepared, job.raw)
         try:
-            write_result(job.dest, prediction, job.prepared.image1, self.formats, info, replace=job.replace)
+            write_result(job.dest, prediction, job.prepared.image1, self.formats, info, replace=job.replace,
+                         float16=self.float16)
         except NonFiniteOutput as err:
             if self.single:
                 raise
@@ -170,7 +173,7 @@ def run_batch(source: FileSource | VideoSource, output: str | Path, predictor: P
               calib_size_wh: tuple[int, int] | None = None, formats: Sequence[str] = DEFAULT_FORMATS,
               shard: Shard = Shard(), depth: int = DEFAULT_DEPTH, version: str = __version__,
               on_pair: Callable[[PairResult], None] = lambda result: None,
-              note: Callable[[str], None] = lambda message: None) -> BatchSummary:
+              note: Callable[[str], None] = lambda message: None, float16: bool = False) -> BatchSummary:
     """Write the result folder of every pair of ``source`` that ``shard`` selects.
 
     Args:
@@ -187,13 +190,15 @@ def run_batch(source: FileSource | VideoSource, output: str | Path, predictor: P
         version: the toolkit version recorded in each ``emr_result.json``.
         on_pair: called on the caller's thread with each pair's :class:`PairResult`, in order.
         note: called with a one-line message when a stale result is recomputed.
+        float16: the ``.npy`` arrays as float16 (:class:`PairWriter`).
 
     Raises:
         EmrError: an unreadable frame, a folder in the way, a calibration of another frame
             size, or (two files only) non-finite outputs; the pairs before it are written.
     """
     single = isinstance(source, FileSource) and source.kind == "pair"
-    writer = PairWriter(output, predictor, formats=formats, single=single, version=version, note=note)
+    writer = PairWriter(output, predictor, formats=formats, single=single, version=version, note=note,
+                        float16=float16)
     tasks = (PairTask(pair, intrinsics, baseline, calib_size_wh) for pair in source.pairs(shard))
     summary = BatchSummary()
     for result in staged(tasks, writer.read, writer.run, writer.write, depth):

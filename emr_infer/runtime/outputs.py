@@ -3,11 +3,11 @@
 A result is a folder. Which files it holds depends on the ``--format`` groups
 (:data:`FORMAT_GROUPS`; the default is :data:`DEFAULT_FORMATS`):
 
-- ``npz`` (NumPy arrays, float32 ``.npy``): ``depth1.npy``, ``depth2.npy`` (H, W) metres,
+- ``npz`` (NumPy arrays, float32 ``.npy``, or float16 with ``float16=True``: :data:`FLOAT16_NOTE`): ``depth1.npy``, ``depth2.npy`` (H, W) metres,
   ``scene_flow.npy`` (H, W, 3) metres in the camera-1 frame, ``twist_field.npy`` (H, W, 6)
   the twist ``[tau, phi]`` (metres, radians) of each pixel's SE3 transform (``se3_exp`` of it
   gives the transform), ``rigidity.npy`` (H, W) probability of being static;
-- ``se3``: ``se3_field.npy`` (H, W, 4, 4) float32, the transforms themselves (64 bytes a
+- ``se3``: ``se3_field.npy`` (H, W, 4, 4) float32 (or float16), the transforms themselves (64 bytes a
   pixel, 30 MB at KITTI size: only when asked for);
 - ``kitti`` (KITTI 2015 16-bit PNGs, the submission encoding): ``disp_0.png`` (disparity of
   frame 1), ``disp_1.png`` (frame-2 disparity registered to frame 1), ``flow.png``;
@@ -32,7 +32,7 @@ existing folder holding nothing but them counts as empty. A folder is complete w
 ``emr_result.json`` lists every file of the requested groups and they exist;
 :func:`result_state` tells the caller to skip it (resume). ``emr_result.json`` also holds the
 run's ``inputs`` fingerprint (:func:`input_fingerprint`: each frame's path, size and modification
-time, the intrinsics and baseline options, the model's hash); a result of this toolkit whose
+time, the intrinsics and baseline options, the model's hash, and float16 arrays when asked for); a result of this toolkit whose
 fingerprint differs from the current run's (other frames, options or model), or that lacks a
 requested group, is stale and is replaced (``write_result(..., replace=True)``), never kept as if
 it answered the new question. Until the new ``emr_result.json`` is in place a replaced folder
@@ -76,9 +76,19 @@ DEFAULT_FORMATS: tuple[str, ...] = ("npz", "kitti")
 
 Writer = Callable[[Path, Prediction, np.ndarray], object]
 
+#: What float16 arrays keep (``emr infer --float16``): 11 significant bits, so each value within
+#: 2^-11 (0.049 %) of its float32 (4 cm at 80 m), largest 65,504, below 6.1e-5 steps of 6e-8.
+FLOAT16_NOTE = "relative error <= 2^-11 (0.049 %, e.g. 4 cm at 80 m); magnitudes up to 65,504"
 
-def _npy(field: str) -> Writer:
-    return lambda path, pred, image: np.save(path, np.asarray(getattr(pred, field), np.float32))
+
+def _npy(field: str) -> Callable[..., None]:
+    """The writer of one array: (path, prediction, image, dtype), dtype float32 or float16."""
+    def write(path: Path, pred: Prediction, image: np.ndarray, dtype: type = np.float32) -> None:
+        values = np.asarray(getattr(pred, field))
+        if dtype is np.float16 and np.abs(values).max(initial=0.0) > np.finfo(np.float16).max:
+            raise EmrError(f"{path.name} holds values beyond float16's range (65,504); write it without --float16")
+        np.save(path, values.astype(dtype))
+    return write
 
 
 def _positive(values: np.ndarray) -> np.ndarray:
@@ -89,13 +99,11 @@ def _ply(path: Path, pred: Prediction, image: np.ndarray) -> object:
     return write_ply(path, *point_cloud(pred.depth1, pred.intrinsics, image, pred.scene_flow))
 
 
+#: The ``.npy`` files (their writers take the dtype as a fourth argument).
+NPY_FILES = ("depth1.npy", "depth2.npy", "scene_flow.npy", "twist_field.npy", "se3_field.npy", "rigidity.npy")
+
 _WRITERS: dict[str, Writer] = {
-    "depth1.npy": _npy("depth1"),
-    "depth2.npy": _npy("depth2"),
-    "scene_flow.npy": _npy("scene_flow"),
-    "twist_field.npy": _npy("twist_field"),
-    "se3_field.npy": _npy("se3_field"),
-    "rigidity.npy": _npy("rigidity"),
+    **{name: _npy(name.removesuffix(".npy")) for name in NPY_FILES},
     "disp_0.png": lambda p, pred, im: write_disp_png(p, pred.disparity1, _positive(pred.disparity1)),
     "disp_1.png": lambda p, pred, im: write_disp_png(p, pred.disparity2, _positive(pred.disparity2)),
     "flow.png": lambda p, pred, im: write_flow_png(p, pred.flow),
@@ -161,14 +169,17 @@ def _frame_stamp(label: str) -> dict[str, object]:
 
 
 def input_fingerprint(frame1: str, frame2: str, intrinsics: Sequence[float] | None,
-                      baseline: float | None, model_sha256: str) -> dict[str, object]:
+                      baseline: float | None, model_sha256: str, float16: bool = False) -> dict[str, object]:
     """What a result answers: the frames (path, size, mtime), the intrinsics and baseline as
-    the options gave them (None = derived from the frames) and the model's hash. The output
-    groups are not part of it: :func:`result_state` says whether a result holds them all."""
-    return {"frame1": _frame_stamp(frame1), "frame2": _frame_stamp(frame2),
-            "intrinsics": None if intrinsics is None else [float(v) for v in intrinsics],
-            "baseline": None if baseline is None else float(baseline),
-            "model_sha256": model_sha256}
+    the options gave them (None = derived from the frames), the model's hash, and
+    ``"npy_dtype": "float16"`` when the arrays are float16 (float32 results carry no such key,
+    so their fingerprints are those of earlier versions). The output groups are not part of
+    it: :func:`result_state` says whether a result holds them all."""
+    stamp = {"frame1": _frame_stamp(frame1), "frame2": _frame_stamp(frame2),
+             "intrinsics": None if intrinsics is None else [float(v) for v in intrinsics],
+             "baseline": None if baseline is None else float(baseline),
+             "model_sha256": model_sha256}
+    return {**stamp, "npy_dtype": "float16"} if float16 else stamp
 
 
 def is_current(record: Mapping[str, object] | None, fingerprint: Mapping[str, object]) -> bool:
@@ -191,12 +202,14 @@ def ego_motion_record(T_ego: np.ndarray) -> dict[str, object]:
 
 
 def _write_all(folder: Path, prediction: Prediction, image1: np.ndarray, formats: Sequence[str],
-               info: Mapping[str, object]) -> None:
+               info: Mapping[str, object], float16: bool = False) -> None:
     names = [name for group in formats for name in FORMAT_GROUPS[group]]
     for name in names:
-        _WRITERS[name](folder / name, prediction, image1)
+        dtype = (np.float16 if float16 else np.float32,) if name in NPY_FILES else ()
+        _WRITERS[name](folder / name, prediction, image1, *dtype)
     (folder / EGO_MOTION).write_text(json.dumps(ego_motion_record(prediction.ego_motion), indent=2))
-    record = {**info, "formats": list(formats), "files": names + [EGO_MOTION, MARKER],
+    record = {**info, "formats": list(formats), "npy_dtype": "float16" if float16 else "float32",
+              "files": names + [EGO_MOTION, MARKER],
               "image_size": list(prediction.image_size), "model_size": list(prediction.model_size),
               "intrinsics": prediction.intrinsics.as_array().tolist(), "baseline": prediction.baseline}
     (folder / MARKER).write_text(json.dumps(record, indent=2))
@@ -221,7 +234,7 @@ def check_finite(prediction: Prediction, name: str) -> None:
 
 def write_result(folder: str | os.PathLike, prediction: Prediction, image1: np.ndarray,
                  formats: Sequence[str] = DEFAULT_FORMATS, info: Mapping[str, object] | None = None,
-                 replace: bool = False) -> Path:
+                 replace: bool = False, float16: bool = False) -> Path:
     """Write one pair's result folder atomically (module docstring: how).
 
     Args:
@@ -233,13 +246,15 @@ def write_result(folder: str | os.PathLike, prediction: Prediction, image1: np.n
         info: extra JSON-able fields for ``emr_result.json`` (frames, model, ``inputs``, ...).
         replace: the destination may hold a (stale) result of this toolkit, which the new one
             replaces once it is complete.
+        float16: write the ``.npy`` arrays as float16 (:data:`FLOAT16_NOTE`), half the bytes.
 
     Returns:
         The result folder.
 
     Raises:
         NonFiniteOutput: an output holds NaN or inf (nothing is written).
-        EmrError: the destination holds something else, or a write fails (nothing new is left).
+        EmrError: the destination holds something else, a write fails, or an array is beyond
+            float16's range with ``float16`` (nothing new is left).
     """
     dest = Path(folder)
     check_finite(prediction, str(dest))
@@ -247,7 +262,7 @@ def write_result(folder: str | os.PathLike, prediction: Prediction, image1: np.n
     if result_state(dest, formats) != "absent" and old is None:
         raise EmrError(f"output folder {dest} exists and is not empty; remove it or choose another -o")
     if dest.is_dir():
-        return _write_into(dest, prediction, image1, formats, info or {}, old)
+        return _write_into(dest, prediction, image1, formats, info or {}, old, float16)
     try:
         dest.parent.mkdir(parents=True, exist_ok=True)
         remove_dead_partials(dest.parent, f".{dest.name}")
@@ -255,7 +270,7 @@ def write_result(folder: str | os.PathLike, prediction: Prediction, image1: np.n
     except OSError as err:
         raise EmrError(f"cannot create output folder next to {dest}: {err.strerror or err}") from err
     try:
-        _write_all(tmp, prediction, image1, formats, info or {})
+        _write_all(tmp, prediction, image1, formats, info or {}, float16)
         os.rename(tmp, dest)
     except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -270,7 +285,7 @@ KNOWN_FILES = frozenset(expected_files(tuple(FORMAT_GROUPS)))
 
 
 def _write_into(dest: Path, prediction: Prediction, image1: np.ndarray, formats: Sequence[str],
-                info: Mapping[str, object], old: Mapping[str, object] | None) -> Path:
+                info: Mapping[str, object], old: Mapping[str, object] | None, float16: bool = False) -> Path:
     """Write the result into the existing folder ``dest`` (empty, or the stale result ``old``)."""
     try:
         remove_dead_partials(dest, INSIDE)
@@ -280,7 +295,7 @@ def _write_into(dest: Path, prediction: Prediction, image1: np.ndarray, formats:
     names = expected_files(formats)  # emr_result.json last: the move that completes the result
     moved: list[str] = []
     try:
-        _write_all(tmp, prediction, image1, formats, info)
+        _write_all(tmp, prediction, image1, formats, info, float16)
         for name in names:
             os.replace(tmp / name, dest / name)
             moved.append(name)

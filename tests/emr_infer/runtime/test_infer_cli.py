@@ -301,3 +301,18 @@ def test_the_pipelined_run_writes_what_the_sequential_run_writes(tmp_path, fixtu
     assert len(files) == 4 * 16 and files == sorted(p.relative_to(outs[2]) for p in outs[2].rglob("*") if p.is_file())
     for name in files:
         assert (outs[0] / name).read_bytes() == (outs[2] / name).read_bytes(), name
+
+
+def test_float16_is_part_of_what_a_result_answers(tmp_path, pair, fixture_model):
+    out = tmp_path / "out"
+    args = (*pair, "-o", out, "--model", fixture_model, "--format", "npz", "--threads", "1")
+    assert _infer(*args).exit_code == 0
+    wide = np.load(out / "depth1.npy")
+    result = _infer(*args, "--float16")  # a float32 result does not answer a float16 run
+    assert result.exit_code == 0 and "recomputing" in result.stderr, result.output
+    assert np.load(out / "depth1.npy").dtype == np.float16
+    np.testing.assert_array_equal(np.load(out / "depth1.npy"), wide.astype(np.float16))
+    assert "0 pair(s) written, 1 already complete" in _infer(*args, "--float16").output
+    result = _infer(*args)  # nor the other way round
+    assert "recomputing" in result.stderr and np.load(out / "depth1.npy").dtype == np.float32
+

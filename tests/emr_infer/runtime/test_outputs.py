@@ -195,3 +195,26 @@ def test_non_finite_outputs_are_an_error_naming_the_pair_and_nothing_is_written(
     with pytest.raises(outputs.NonFiniteOutput, match=f"NaN or inf in {field} for .*pair7; nothing"):
         write_result(tmp_path / "pair7", bad, frames[0], ALL)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_float16_arrays_are_the_float32_ones_rounded(tmp_path, prediction, frames):
+    wide = write_result(tmp_path / "f32", prediction, frames[0], ("npz", "se3"))
+    half = write_result(tmp_path / "f16", prediction, frames[0], ("npz", "se3"), float16=True)
+    for name in outputs.NPY_FILES:
+        a, b = np.load(wide / name), np.load(half / name)
+        assert a.dtype == np.float32 and b.dtype == np.float16 and b.nbytes * 2 == a.nbytes
+        np.testing.assert_array_equal(b, a.astype(np.float16))
+        normal = np.abs(a) >= np.finfo(np.float16).tiny  # the documented bound holds for normal numbers
+        np.testing.assert_array_less(np.abs(b[normal] - a[normal]), np.abs(a[normal]) * 2.0**-11 * (1 + 1e-6))
+    assert json.loads((half / "emr_result.json").read_text())["npy_dtype"] == "float16"
+    assert json.loads((wide / "emr_result.json").read_text())["npy_dtype"] == "float32"
+
+
+def test_float16_refuses_values_beyond_its_range_and_writes_nothing(tmp_path, prediction, frames):
+    import dataclasses
+
+    far = dataclasses.replace(prediction, depth1=np.full_like(prediction.depth1, 1e5))
+    with pytest.raises(EmrError, match="beyond float16's range"):
+        write_result(tmp_path / "pair", far, frames[0], ("npz",), float16=True)
+    assert not (tmp_path / "pair").exists() and not list(tmp_path.iterdir())
+    assert np.load(write_result(tmp_path / "wide", far, frames[0], ("npz",)) / "depth1.npy").max() == 1e5
