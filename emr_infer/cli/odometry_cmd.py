@@ -19,6 +19,7 @@ from emr_infer.cli.infer_cmd import Camera, resolve_camera, warnings_to_stderr
 from emr_infer.errors import EmrError
 from emr_infer.kitti.calib import sequence_calib, sequence_camera
 
+
 def _resolve(source: Path, camera: int | None, explicit: Camera, given: bool):
     """(frames path, frame source, camera model, grey) for the command's input."""
     from emr_infer.runtime.images import open_source
