@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -243,8 +243,8 @@ def run_on_ray(inputs: Sequence[str | os.PathLike], output: str | os.PathLike | 
                calib_size_wh: tuple[int, int] | None = None, shard: Shard = Shard(), fail_fast: bool = False,
                cpus_per_actor: int = 1, actors: int | None = None, batch_size: int = 4,
                providers: Sequence[str] | None = None, max_pixels: int | None = MAX_PIXELS,
-               version: str = __version__, float16: bool = False,
-               udf: type = PairPredictor) -> list[dict[str, object]]:
+               version: str = __version__, float16: bool = False, udf: type = PairPredictor,
+               progress: Callable[[int, int], None] = lambda done, total: None) -> list[dict[str, object]]:
     """Run a job on Ray (module docstring); returns one row per pair in pair order.
 
     Args:
@@ -258,9 +258,12 @@ def run_on_ray(inputs: Sequence[str | os.PathLike], output: str | os.PathLike | 
         batch_size: pairs a task maps.
         udf: the callable class each actor holds: :class:`PairPredictor` or a subclass (one
             that adds columns, say).
+        progress: called with (pairs done, pairs in all): once with 0 before the job starts,
+            then as each pair's row arrives.
     """
     ray = _ray()
     rows = pair_rows(inputs, intrinsics=intrinsics, baseline=baseline, calib_size_wh=calib_size_wh, shard=shard)
+    progress(0, len(rows))
     if not rows:
         return []
     if not ray.is_initialized():
@@ -273,9 +276,13 @@ def run_on_ray(inputs: Sequence[str | os.PathLike], output: str | os.PathLike | 
     dataset = ray.data.from_items(rows).map_batches(
         udf, fn_constructor_kwargs=options, batch_size=batch_size, concurrency=min(pool, len(rows)),
         num_cpus=cpus_per_actor)  # Ray Data restarts a dead actor and retries its tasks by default
+    results = []
     try:
-        results = sorted(dataset.take_all(), key=lambda row: int(row["index"]))
+        for row in dataset.iter_rows():
+            row = {**row, "index": int(row["index"]), "pair_id": str(row["pair_id"]), "status": str(row["status"]),
+                   "error": str(row["error"]), "folder": str(row["folder"])}
+            results.append(row)
+            progress(len(results), len(rows))
     except Exception as err:  # noqa: BLE001 - Ray wraps an actor's error in its own exception types
         raise _emr_error(err) from err
-    return [{**row, "index": int(row["index"]), "pair_id": str(row["pair_id"]), "status": str(row["status"]),
-             "error": str(row["error"]), "folder": str(row["folder"])} for row in results]
+    return sorted(results, key=lambda row: row["index"])

@@ -155,10 +155,14 @@ def _run_ray(inputs: tuple[str, ...], output: Path, model: str | None, camera: C
     from emr_infer.runtime.batch import BatchSummary
     from emr_infer.runtime.images import Shard
 
-    rows = run_on_ray(inputs, output, model=model, formats=formats, address=address, intrinsics=camera.intrinsics,
-                      baseline=camera.baseline, calib_size_wh=camera.size_wh, shard=Shard.parse(shard_text),
-                      fail_fast=fail_fast, cpus_per_actor=cpus, providers=providers, max_pixels=max_pixels,
-                      version=__version__, float16=float16)
+    from emr_infer.cli.eval_cmd import model_progress
+
+    with model_progress("emr infer --ray") as progress:
+        rows = run_on_ray(inputs, output, model=model, formats=formats, address=address,
+                          intrinsics=camera.intrinsics, baseline=camera.baseline, calib_size_wh=camera.size_wh,
+                          shard=Shard.parse(shard_text), fail_fast=fail_fast, cpus_per_actor=cpus,
+                          providers=providers, max_pixels=max_pixels, version=__version__, float16=float16,
+                          progress=progress)
     summary = BatchSummary()
     for row in rows:
         if row["status"] == "written":

@@ -94,11 +94,14 @@ def _ray_trajectory(frames: Path, model: str | None, cam: Camera, providers: lis
     """Poses chained here, in pair order, from the T_ego computed on Ray (nothing written there)."""
     import numpy as np
 
+    from emr_infer.cli.eval_cmd import model_progress
     from emr_infer.distributed import run_on_ray
     from emr_infer.geometry.se3 import chain_trajectory
 
-    rows = run_on_ray([frames], None, model=model, address=address, intrinsics=cam.intrinsics,
-                      baseline=cam.baseline, calib_size_wh=cam.size_wh, cpus_per_actor=cpus, providers=providers)
+    with model_progress("emr odometry --ray") as progress:
+        rows = run_on_ray([frames], None, model=model, address=address, intrinsics=cam.intrinsics,
+                          baseline=cam.baseline, calib_size_wh=cam.size_wh, cpus_per_actor=cpus, providers=providers,
+                          progress=progress)
     failed = [f"{row['pair_id']}: {row['error']}" for row in rows if row["status"] == "failed"]
     if failed:
         raise EmrError(f"{len(failed)} pair(s) failed, so the trajectory has a gap: {'; '.join(failed)}")
@@ -109,18 +112,8 @@ def _ray_trajectory(frames: Path, model: str | None, cam: Camera, providers: lis
 
 def _checked(pairs, camera: Camera):
     """The pairs, refusing frames whose size differs from a calibration that states its size."""
+    from emr_infer.runtime.batch import PairTask
     from emr_infer.runtime.images import FramePair
 
     for pair in pairs:
-        if camera.size_wh is None:
-            yield pair
-            continue
-
-        def load(pair: FramePair = pair):
-            image1, image2 = pair.load()
-            if (image1.shape[1], image1.shape[0]) != camera.size_wh:
-                raise EmrError(f"calibration is for {camera.size_wh[0]}x{camera.size_wh[1]} images but "
-                               f"{pair.spec.first} is {image1.shape[1]}x{image1.shape[0]}")
-            return image1, image2
-
-        yield FramePair(pair.spec, load)
+        yield pair if camera.size_wh is None else FramePair(pair.spec, PairTask(pair, calib_size_wh=camera.size_wh).load)

@@ -144,9 +144,11 @@ def test_a_bad_frame_is_reported_and_the_others_go_on(cluster, fixture_model, tm
 
 def test_without_an_output_root_the_columns_hold_each_pairs_motion(cluster, reference, fixture_model, tmp_path):
     frames, _ = reference
-    computed = run_on_ray([frames], None, model=str(fixture_model))
+    calls = []
+    computed = run_on_ray([frames], None, model=str(fixture_model), progress=lambda *call: calls.append(call))
     written = run_on_ray([frames], tmp_path / "out", model=str(fixture_model))
     assert [r["status"] for r in computed] == ["computed"] * 5
+    assert calls == [(k, 5) for k in range(6)]  # 0 before the job, then one call a pair
     for a, b in zip(computed, written):
         np.testing.assert_array_equal(a["T_ego"], read_ego_motion(Path(b["folder"])))
         assert a["twist"].shape == (6,) and np.isfinite(a["twist"]).all()

@@ -1,6 +1,8 @@
 """``emr odometry`` on the TEST FIXTURE model: its ego-motion is one known translation, so the
 chained pose file is known exactly."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -85,10 +87,12 @@ def test_a_bad_frame_leaves_no_pose_file(tmp_path, sequence, fixture_model):
         (("{seq}", "--model", "{model}", "--intrinsics", "300,300,159.5,47.5", "--calib", "{seq}/calib.txt"),
          "either --intrinsics or --calib"),
         (("{seq}/image_2/000000.png", "--model", "{model}"), "one image given"),
+        (("{seq}/image_2", "--model", "{model}", "--calib", "{raw_calib}"), "calibration is for 1242x375 images"),
     ],
 )
 def test_usage_errors(tmp_path, sequence, fixture_model, args, fragment):
-    values = {"seq": sequence, "model": fixture_model, "tmp": tmp_path}
+    raw_calib = Path(__file__).parents[3] / "emr_infer" / "assets" / "raw_calib" / "calib_cam_to_cam_2011_09_26.txt"
+    values = {"seq": sequence, "model": fixture_model, "tmp": tmp_path, "raw_calib": raw_calib}
     result = run(*(a.format(**values) for a in args), "-o", tmp_path / "p.txt")
     assert result.exit_code == 2, result.output
     lines = result.stderr.strip().splitlines()
