@@ -13,7 +13,12 @@ in order, with exact intrinsics (pixel centres on integers, DESIGN.md section 0)
 4. Colour (p = 0.5), one draw for all four images: ``clip(I^gamma * brightness * colour_c, 0,
    1)`` with gamma U(0.8, 1.2), brightness U(0.5, 2), per-channel colour U(0.8, 1.2)
    (self-mono-sf's ranges).
-   Grey (p = ``grey_p``, 0 by default), after the colour: all four images become the grey
+   Saturation (``saturation`` = (lo, hi), off by default), after the colour, one draw for all
+   four images: ``clip(Y + s (I - Y), 0, 1)`` with ``s`` U(lo, hi) and ``Y`` the luma below
+   (s = 0 is the grey picture, 1 the image itself, above 1 stronger colours), so that the
+   colour statistics of the synthetic scenes are not ones the network can lean on. The draw is
+   taken only when ``saturation`` is set.
+   Grey (p = ``grey_p``, 0 by default), after the saturation: all four images become the grey
    camera's picture of the scene, ``Y = 0.299 R + 0.587 G + 0.114 B`` (ITU-R BT.601, as
    OpenCV's ``COLOR_RGB2GRAY``) in all three channels, which is what the runtime makes of a
    grey frame (KITTI odometry's ``image_0``/``image_1``). The draw is taken only when
@@ -53,13 +58,21 @@ class AugmentConfig:
     brightness: tuple[float, float] = (0.5, 2.0)
     colour: tuple[float, float] = (0.8, 1.2)
     grey_p: float = 0.0
+    saturation: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
+        check_saturation(self.saturation)
         if any(c > r or c < 1 for c, r in zip(self.crop_wh, self.resize_wh)):
             raise ValueError(f"crop {self.crop_wh} must fit in the resized size {self.resize_wh}")
         for name in ("flip_p", "time_swap_p", "colour_p", "grey_p"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
+
+
+def check_saturation(saturation: tuple[float, float] | None) -> None:
+    """ValueError unless ``saturation`` is None or a range ``0 <= lo <= hi``."""
+    if saturation is not None and not (len(saturation) == 2 and 0.0 <= saturation[0] <= saturation[1]):
+        raise ValueError(f"saturation must be a range 0 <= lo <= hi, got {saturation}")
 
 
 @dataclass(frozen=True)
@@ -80,6 +93,7 @@ class AugmentParams:
     time_swap: bool = False
     colour: ColourJitter | None = field(default=None)
     grey: bool = False
+    saturation: float = 1.0
 
 
 def sample_params(cfg: AugmentConfig, rng: np.random.Generator) -> AugmentParams:
@@ -98,7 +112,8 @@ def sample_params(cfg: AugmentConfig, rng: np.random.Generator) -> AugmentParams
             colour=tuple(float(c) for c in rng.uniform(*cfg.colour, size=3)),
         )
     grey = cfg.grey_p > 0 and bool(rng.random() < cfg.grey_p)
-    return AugmentParams(crop, flip, swap, colour, grey)
+    saturation = 1.0 if cfg.saturation is None else float(rng.uniform(*cfg.saturation))
+    return AugmentParams(crop, flip, swap, colour, grey, saturation)
 
 
 def resize(image: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
@@ -127,6 +142,13 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     """An (H, W, 3) RGB image as a grey camera's: its luma ``Y`` in all three channels."""
     luma = image @ GREY_WEIGHTS
     return np.repeat(luma[..., None], 3, axis=2).astype(np.float32)
+
+
+def saturate(image: np.ndarray, factor: float) -> np.ndarray:
+    """``clip(Y + factor (image - Y), 0, 1)`` of an (H, W, 3) RGB image in [0, 1], ``Y`` its
+    luma (:func:`to_grey`): 0 gives the grey picture, 1 the image."""
+    luma = (image @ GREY_WEIGHTS)[..., None]
+    return np.clip(luma + np.float32(factor) * (image - luma), 0.0, 1.0).astype(np.float32)
 
 
 def _reorder(views: dict[str, np.ndarray | None], flip: bool, swap: bool) -> dict[str, np.ndarray | None]:
@@ -168,6 +190,8 @@ def augment(
     full = _reorder(full, params.flip, params.time_swap)
     if params.colour is not None:
         full = {k: None if v is None else jitter_colour(v, params.colour) for k, v in full.items()}
+    if params.saturation != 1.0:
+        full = {k: None if v is None else saturate(v, params.saturation) for k, v in full.items()}
     if params.grey:
         full = {k: None if v is None else to_grey(v) for k, v in full.items()}
     x0, y0 = params.crop_xy

@@ -104,6 +104,19 @@ def parse_size(text: str, option: str) -> tuple[int, int]:
     return int(width), int(height)
 
 
+def _saturation(text: str | None) -> tuple[float, float] | None:
+    """``--saturation LO,HI`` as a range (None when absent)."""
+    if text is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise EmrError(f"--saturation expects LO,HI (two numbers), got {text!r}") from None
+    if not 0.0 <= lo <= hi:
+        raise EmrError(f"--saturation needs 0 <= LO <= HI, got {text!r}")
+    return lo, hi
+
+
 def parse_loss_settings(items: tuple[str, ...]) -> dict[str, float]:
     """``("sup_flow=0", "l_g=0.2")`` -> {name: value} for numeric ``LossConfig`` fields."""
     from models_src.losses.config import LossConfig
@@ -151,7 +164,8 @@ def build_config(options: dict[str, Any]):
         real_frames=tuple(options["real_frames"]), val_root=options["val_data"],
         real_intrinsics=(intrinsics[0] if len(intrinsics) == 1 else tuple(intrinsics)) or None,
         real_camera_heights=tuple(options["real_camera_height"]),
-        dense_targets=options["dense_targets"], grey_p=options["grey_p"] or 0.0)
+        dense_targets=options["dense_targets"], grey_p=options["grey_p"] or 0.0,
+        saturation=_saturation(options["saturation"]))
     if options["workers"] is not None:
         data = dataclasses.replace(data, workers=options["workers"])
     sizes = {field: parse_size(options[key], f"--{key}")
@@ -244,6 +258,9 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
 @click.option("--grey-p", type=click.FloatRange(0, 1),
               help="Probability that a sample's images are turned grey, as a grey camera's "
                    "frames (luma in all three channels; default 0).")
+@click.option("--saturation", metavar="LO,HI",
+              help="Per-sample saturation factor drawn from U(LO, HI), after the colour jitter: 0 is "
+                   "grey, 1 the image, above 1 stronger colours (default: none).")
 @click.option("--batch-size", type=click.IntRange(min=1), help="Samples per step per process.")
 @click.option("--iters", type=click.IntRange(min=1), help="Refinement iterations N (default 12).")
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), help="Base learning rate (1e-4).")

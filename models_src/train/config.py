@@ -76,6 +76,8 @@ class DataConfig:
             every flip or time swap in stages 1-2.
         grey_p: the probability that a sample's four images are turned grey (a grey camera's
             frames, :mod:`models_src.data.augment` step 4); 0 = never.
+        saturation: (lo, hi) range of the per-sample saturation factor (step 4), or None for
+            none.
     """
 
     raw_root: str | None = None
@@ -93,8 +95,12 @@ class DataConfig:
     real_camera_heights: tuple[float, ...] = ()
     dense_targets: bool = False
     grey_p: float = 0.0
+    saturation: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
+        from models_src.data.augment import check_saturation
+
+        check_saturation(self.saturation)
         if any(c % 8 for c in self.crop_wh):
             raise ValueError(f"crop size {self.crop_wh} must be a multiple of 8")
         if any(c > r for c, r in zip(self.crop_wh, self.resize_wh)):

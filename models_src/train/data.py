@@ -50,7 +50,8 @@ def build_dataset(cfg: DataConfig, seed: int) -> Dataset:
     Raises:
         EmrError: no data given, or a path is missing.
     """
-    augment = AugmentConfig(resize_wh=cfg.resize_wh, crop_wh=cfg.crop_wh, grey_p=cfg.grey_p)
+    augment = AugmentConfig(resize_wh=cfg.resize_wh, crop_wh=cfg.crop_wh, grey_p=cfg.grey_p,
+                            saturation=cfg.saturation)
     parts: list[Dataset] = []
     if cfg.raw_root is not None:
         frames = cfg.split if cfg.split is not None else raw_frames(cfg.raw_root)
@@ -99,6 +100,7 @@ def describe(dataset: Dataset, cfg: DataConfig) -> dict[str, Any]:
         "samples": len(dataset), "samples_per_part": [len(p) for p in parts],
         "skipped_frames": sum(getattr(p, "skipped", 0) for p in parts),
         "resize_wh": list(cfg.resize_wh), "crop_wh": list(cfg.crop_wh), "grey_p": cfg.grey_p,
+        "saturation": None if cfg.saturation is None else list(cfg.saturation),
     }
 
 

@@ -10,6 +10,7 @@ from models_src.data.augment import (
     flip_intrinsics,
     jitter_colour,
     sample_params,
+    saturate,
     to_grey,
 )
 
@@ -174,3 +175,39 @@ def test_bad_config_raises(kwargs):
 def test_crop_offset_outside_the_image_raises():
     with pytest.raises(ValueError):
         augment(_views(), K0, AugmentParams((9, 0)), CFG)
+
+
+def test_saturation_moves_each_pixel_along_its_line_to_the_grey_value():
+    image = np.array([[[0.5, 0.2, 0.1], [0.2, 0.4, 0.6]]], np.float32)
+    # Y = 0.299 * 0.5 + 0.587 * 0.2 + 0.114 * 0.1 = 0.2783 for the first pixel, 0.363 for the second
+    np.testing.assert_allclose(saturate(image, 0.0), to_grey(image), atol=1e-7)
+    np.testing.assert_allclose(saturate(image, 1.0), image, atol=1e-7)
+    np.testing.assert_allclose(saturate(image, 0.5)[0, 0], [0.38915, 0.23915, 0.18915], atol=1e-6)
+    np.testing.assert_allclose(saturate(image, 2.0)[0, 0], [0.7217, 0.1217, 0.0], atol=1e-6)  # -0.0783 clipped
+    assert saturate(image, 2.0).dtype == np.float32
+
+
+def test_saturation_applies_one_factor_to_the_four_views_before_grey():
+    plain = augment(_views(), K0, AugmentParams((2, 1)), CFG)
+    faded = augment(_views(), K0, AugmentParams((2, 1), saturation=0.25), CFG)
+    for index in (0, 1):
+        for name, image in faded[index].items():
+            np.testing.assert_allclose(image, saturate(plain[index][name], 0.25), atol=1e-6)
+    assert faded[2:] == plain[2:]
+    grey = augment(_views(), K0, AugmentParams((2, 1), saturation=1.7, grey=True), CFG)
+    for name, image in grey[0].items():  # grey after saturation: the grey of the saturated image
+        np.testing.assert_allclose(image, to_grey(saturate(plain[0][name], 1.7)), atol=1e-6)
+
+
+def test_saturation_draw_is_taken_only_when_asked_for_and_after_the_others():
+    off, on = AugmentConfig(**_sizes(), grey_p=0.3), AugmentConfig(**_sizes(), grey_p=0.3, saturation=(0.0, 1.5))
+    draws = [sample_params(on, np.random.default_rng(i)) for i in range(40)]
+    assert all(0.0 <= d.saturation <= 1.5 for d in draws) and len({d.saturation for d in draws}) == 40
+    assert all(sample_params(off, np.random.default_rng(i)).saturation == 1.0 for i in range(10))
+    rng_off, rng_on = np.random.default_rng(7), np.random.default_rng(7)
+    a, b = sample_params(off, rng_off), sample_params(on, rng_on)
+    assert (a.crop_xy, a.flip, a.time_swap, a.colour, a.grey) == (b.crop_xy, b.flip, b.time_swap, b.colour, b.grey)
+    assert b.saturation == pytest.approx(rng_off.uniform(0.0, 1.5))  # the next draw of the same stream
+    with pytest.raises(ValueError, match="saturation"):
+        AugmentConfig(**_sizes(), saturation=(1.2, 0.5))
+

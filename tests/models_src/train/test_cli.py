@@ -178,6 +178,16 @@ def test_camera_heights_and_dense_targets_reach_the_data_config(raw_root):
                               "--real-intrinsics", "1,1,1,1", "--real-camera-height", "1.65"))
 
 
+def test_saturation_reaches_the_data_config_and_the_augmentation(raw_root):
+    config = build_config(_options("--data", str(raw_root), "--saturation", "0,1.5"))
+    assert config.data.saturation == (0.0, 1.5)
+    assert build_config(_options("--data", str(raw_root))).data.saturation is None
+    assert build_dataset(config.data, seed=0).augment.saturation == (0.0, 1.5)
+    for text in ("1.5", "a,b", "1,0.5"):
+        with pytest.raises(EmrError, match="--saturation"):
+            build_config(_options("--data", str(raw_root), "--saturation", text))
+
+
 def test_grey_p_reaches_the_data_config_and_the_augmentation(raw_root):
     config = build_config(_options("--data", str(raw_root), "--grey-p", "0.2"))
     assert config.data.grey_p == 0.2

@@ -112,6 +112,14 @@ def test_a_config_saved_before_grey_p_existed_loads_without_grey():
     assert from_dict(data).data.grey_p == 0.0
 
 
+def test_saturation_round_trips_and_an_older_config_has_none():
+    config = dataclasses.replace(TrainConfig(), data=DataConfig(saturation=(0.0, 1.5)))
+    assert from_dict(json.loads(json.dumps(to_dict(config)))).data.saturation == (0.0, 1.5)
+    data = to_dict(TrainConfig())
+    del data["data"]["saturation"]
+    assert from_dict(data).data.saturation is None
+
+
 def test_from_dict_refuses_another_version():
     data = to_dict(TrainConfig())
     data["version"] = 99
@@ -140,6 +148,7 @@ def test_from_dict_refuses_unknown_keys():
     lambda: DataConfig(real_frames=("/y", "/z"), real_intrinsics=((1, 1, 1, 1),)),
     lambda: DataConfig(real_frames=("/y",), real_intrinsics=(1, 1, 1)),
     lambda: DataConfig(grey_p=1.5),
+    lambda: DataConfig(saturation=(-0.1, 1.0)),
     lambda: ScheduleConfig(batch_size=0),
     lambda: ScheduleConfig(max_steps=0),
     lambda: ScheduleConfig(cycle_steps=1),
