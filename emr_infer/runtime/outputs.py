@@ -3,12 +3,13 @@
 A result is a folder. Which files it holds depends on the ``--format`` groups
 (:data:`FORMAT_GROUPS`; the default is :data:`DEFAULT_FORMATS`):
 
-- ``npz`` (NumPy arrays, float32 ``.npy``, or float16 with ``float16=True``: :data:`FLOAT16_NOTE`): ``depth1.npy``, ``depth2.npy`` (H, W) metres,
+- ``npz`` (NumPy arrays, float32 ``.npy``, or float16 with ``float16=True``:
+  :data:`FLOAT16_NOTE`): ``depth1.npy``, ``depth2.npy`` (H, W) metres,
   ``scene_flow.npy`` (H, W, 3) metres in the camera-1 frame, ``twist_field.npy`` (H, W, 6)
   the twist ``[tau, phi]`` (metres, radians) of each pixel's SE3 transform (``se3_exp`` of it
   gives the transform), ``rigidity.npy`` (H, W) probability of being static;
-- ``se3``: ``se3_field.npy`` (H, W, 4, 4) float32 (or float16), the transforms themselves (64 bytes a
-  pixel, 30 MB at KITTI size: only when asked for);
+- ``se3``: ``se3_field.npy`` (H, W, 4, 4) float32 (or float16), the transforms themselves
+  (64 bytes a pixel, 30 MB at KITTI size: only when asked for);
 - ``kitti`` (KITTI 2015 16-bit PNGs, the submission encoding): ``disp_0.png`` (disparity of
   frame 1), ``disp_1.png`` (frame-2 disparity registered to frame 1), ``flow.png``;
 - ``png`` (8-bit pictures, only when asked for): ``rigidity.png`` (gray ``round(255 p)``),
@@ -32,9 +33,9 @@ existing folder holding nothing but them counts as empty. A folder is complete w
 ``emr_result.json`` lists every file of the requested groups and they exist;
 :func:`result_state` tells the caller to skip it (resume). ``emr_result.json`` also holds the
 run's ``inputs`` fingerprint (:func:`input_fingerprint`: each frame's path, size and modification
-time, the intrinsics and baseline options, the model's hash, and float16 arrays when asked for); a result of this toolkit whose
-fingerprint differs from the current run's (other frames, options or model), or that lacks a
-requested group, is stale and is replaced (``write_result(..., replace=True)``), never kept as if
+time, the intrinsics and baseline options, the model's hash, and float16 arrays when asked
+for); a result of this toolkit whose fingerprint differs from the current run's (other frames,
+options or model), or that lacks a requested group, is stale and is replaced (``write_result(..., replace=True)``), never kept as if
 it answered the new question. Until the new ``emr_result.json`` is in place a replaced folder
 still carries the old one, so an interrupted replacement is seen as stale again.
 """
