@@ -36,8 +36,9 @@ run's ``inputs`` fingerprint (:func:`input_fingerprint`: each frame's path, size
 time, the intrinsics and baseline options, the model's hash, and float16 arrays when asked
 for); a result of this toolkit whose fingerprint differs from the current run's (other frames,
 options or model), or that lacks a requested group, is stale and is replaced
-(``write_result(..., replace=True)``), never kept as if it answered the new question. Until the new ``emr_result.json`` is in place a replaced folder
-still carries the old one, so an interrupted replacement is seen as stale again.
+(``write_result(..., replace=True)``), never kept as if it answered the new question. Until
+the new ``emr_result.json`` is in place a replaced folder still carries the old one, so an
+interrupted replacement is seen as stale again.
 """
 
 from __future__ import annotations
