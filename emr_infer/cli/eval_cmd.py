@@ -17,10 +17,9 @@ Every command prints a rich table; ``--json FILE`` writes the same numbers.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import click
@@ -28,7 +27,7 @@ from click.core import ParameterSource
 from rich.console import Console
 from rich.table import Table
 
-from emr_infer.cli.infer_cmd import pair_progress, warnings_to_stderr
+from emr_infer.cli.infer_cmd import model_progress, warnings_to_stderr
 
 from emr_infer.errors import EmrError
 from emr_infer.atomic import atomic_write_text
@@ -169,15 +168,6 @@ def _run_files(o: dict, console: Console) -> None:
         metrics = evaluate_depth_files(gt[0], pred[0], median_scaling=o["median_scaling"], scale=o["scale"],
                                        crop=None if o["crop"] == "none" else o["crop"])
         _report_eigen(metrics, o["median_scaling"], o["scale"], o["crop"], o["json_path"], console)
-
-
-@contextlib.contextmanager
-def model_progress(description: str) -> Iterator[Callable[[int, int], None]]:
-    """A rich progress bar on stderr (hidden when stderr is not a terminal) as a
-    ``progress(done, total)`` callback of :mod:`emr_infer.report.evaluate_model`."""
-    with pair_progress() as bar:
-        task = bar.add_task(description, total=None)
-        yield lambda done, total: bar.update(task, completed=done, total=total or None)
 
 
 def _model_record(predictor) -> dict:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import contextlib
 import re
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -117,6 +117,16 @@ def pair_progress():
                     TimeRemainingColumn(), console=console, transient=True, disable=not console.is_terminal)
 
 
+@contextlib.contextmanager
+def model_progress(description: str) -> Iterator[Callable[[int, int], None]]:
+    """A rich progress bar on stderr (hidden when stderr is not a terminal) as a
+    ``progress(done, total)`` callback (:mod:`emr_infer.report.evaluate_model`,
+    :func:`emr_infer.distributed.run_on_ray`)."""
+    with pair_progress() as bar:
+        task = bar.add_task(description, total=None)
+        yield lambda done, total: bar.update(task, completed=done, total=total or None)
+
+
 def pixel_cap(option: int | None) -> int | None:
     """``--max-pixels``: None (absent) = the default cap, 0 = no cap, else the cap."""
     from emr_infer.runtime.predictor import MAX_PIXELS
@@ -154,8 +164,6 @@ def _run_ray(inputs: tuple[str, ...], output: Path, model: str | None, camera: C
     from emr_infer.distributed import run_on_ray
     from emr_infer.runtime.batch import BatchSummary
     from emr_infer.runtime.images import Shard
-
-    from emr_infer.cli.eval_cmd import model_progress
 
     with model_progress("emr infer --ray") as progress:
         rows = run_on_ray(inputs, output, model=model, formats=formats, address=address,

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import click
 
-from emr_infer.cli.infer_cmd import Camera, resolve_camera, warnings_to_stderr
+from emr_infer.cli.infer_cmd import Camera, model_progress, resolve_camera, warnings_to_stderr
 from emr_infer.errors import EmrError
 from emr_infer.kitti.calib import sequence_calib, sequence_camera
 
@@ -60,7 +60,6 @@ def odometry(source: Path, output: Path, model: str | None, intrinsics: str | No
              baseline: float | None, camera: str | None, threads: int | None, providers: str | None,
              use_ray: bool, ray_address: str | None, ray_cpus: int) -> None:
     """Estimate the camera trajectory of a frame sequence and write it as a KITTI pose file."""
-    from emr_infer.cli.eval_cmd import model_progress
     from emr_infer.report.evaluate_model import sequence_trajectory
     from emr_infer.kitti.poses import write_poses
     from emr_infer.runtime.predictor import Predictor
@@ -94,7 +93,6 @@ def _ray_trajectory(frames: Path, model: str | None, cam: Camera, providers: lis
     """Poses chained here, in pair order, from the T_ego computed on Ray (nothing written there)."""
     import numpy as np
 
-    from emr_infer.cli.eval_cmd import model_progress
     from emr_infer.distributed import run_on_ray
     from emr_infer.geometry.se3 import chain_trajectory
 
