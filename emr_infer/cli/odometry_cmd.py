@@ -114,5 +114,4 @@ def _checked(pairs, camera: Camera):
     from emr_infer.runtime.images import FramePair
 
     for pair in pairs:
-        checked = PairTask(pair, calib_size_wh=camera.size_wh)
-        yield pair if camera.size_wh is None else FramePair(pair.spec, checked.load)
+        yield FramePair(pair.spec, PairTask(pair, calib_size_wh=camera.size_wh).load)

@@ -101,8 +101,8 @@ def _ply(path: Path, pred: Prediction, image: np.ndarray) -> object:
     return write_ply(path, *point_cloud(pred.depth1, pred.intrinsics, image, pred.scene_flow))
 
 
-#: The ``.npy`` files (their writers take the dtype as a fourth argument).
-NPY_FILES = ("depth1.npy", "depth2.npy", "scene_flow.npy", "twist_field.npy", "se3_field.npy", "rigidity.npy")
+#: The ``.npy`` files, those of the npz and se3 groups (their writers take the dtype as a fourth argument).
+NPY_FILES = FORMAT_GROUPS["npz"] + FORMAT_GROUPS["se3"]
 
 _WRITERS: dict[str, Writer] = {
     **{name: _npy(name.removesuffix(".npy")) for name in NPY_FILES},

@@ -38,7 +38,7 @@ CPU = "CPUExecutionProvider"
 #: Providers tried, in order, when none are requested (those this build has).
 PREFERRED_PROVIDERS = ("CUDAExecutionProvider", CPU)
 #: Providers whose optimised graph onnxruntime can save (the others compile nodes of their own).
-SAVABLE_PROVIDERS = frozenset(PREFERRED_PROVIDERS)
+SAVABLE_PROVIDERS = frozenset({"CUDAExecutionProvider", CPU})
 
 
 class ProviderFallbackWarning(UserWarning):

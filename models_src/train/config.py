@@ -41,6 +41,7 @@ from typing import Any
 from emr_infer.errors import EmrError
 from models_src.config import ModelConfig, config_from_dict, preset
 from models_src.config import to_dict as model_to_dict
+from models_src.data.augment import check_saturation
 from models_src.losses.config import LossConfig
 
 #: Version of the training-config schema stored in checkpoints.
@@ -98,8 +99,6 @@ class DataConfig:
     saturation: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
-        from models_src.data.augment import check_saturation
-
         check_saturation(self.saturation)
         if any(c % 8 for c in self.crop_wh):
             raise ValueError(f"crop size {self.crop_wh} must be a multiple of 8")
