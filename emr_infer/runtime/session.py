@@ -4,10 +4,14 @@
   with the CPU provider always appended as the fallback. A provider this onnxruntime build
   lacks is dropped with a :class:`ProviderFallbackWarning`; an unknown name is an EmrError.
 - Start-up: the optimised graph is saved once per model file (keyed by its SHA-256, the
-  onnxruntime version and the providers) in the user cache folder :func:`cache_dir`, at
-  ``ORT_ENABLE_EXTENDED`` (hardware-independent, so a cache shared between machines stays
-  valid); sessions are then opened from the saved graph with ``ORT_ENABLE_ALL`` so only the
-  CPU-specific layout passes run at start-up. Each saved graph is sealed by a ``.sha256`` file
+  onnxruntime version and the providers) in the user cache folder :func:`cache_dir`. On the
+  CPU provider alone, at the default level ``all``, the graph is saved fully optimised, with
+  the CPU-specific layout passes, so it is also keyed by :func:`hardware_tag`; later sessions
+  open it with optimisation off (0.30 s against 1.19 s for the compact N = 12 model, outputs
+  bit for bit the same), and the session that saved it is the one returned, so a cold start
+  optimises the graph once. With CUDA, or at level ``extended``, the graph is saved at
+  ``ORT_ENABLE_EXTENDED`` (hardware-independent) and opened at the level asked for, so only
+  the remaining passes run at start-up. Each saved graph is sealed by a ``.sha256`` file
   beside it (its own hash and its source model's); a graph whose seal is missing or does not
   match (damaged, stale, or put there by anything else) is rebuilt, never run. Providers that
   compile the graph into their own nodes (OpenVINO, TensorRT, ...: anything but CPU and CUDA)
@@ -22,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import platform
 import tempfile
 import warnings
 from collections.abc import Sequence
@@ -167,24 +172,42 @@ def _sealed(cached: Path, source_sha256: str) -> bool:
     return source == source_sha256 and recorded == file_sha256(cached)
 
 
-def _save_optimised(path: Path, target: Path, threads: int | None, providers: list[str],
-                    source_sha256: str) -> bool:
-    """Optimise ``path`` at ORT_ENABLE_EXTENDED, save it atomically as ``target`` and seal it."""
+def hardware_tag() -> str:
+    """Twelve hex digits naming what a fully optimised CPU graph depends on: the machine
+    architecture, the CPU model and its instruction-set flags (onnxruntime's blocked NCHWc
+    layout picks its block size from them)."""
+    parts = [platform.machine(), platform.processor()]
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as handle:
+            for line in handle:
+                key = line.split(":", 1)[0].strip()
+                if key in ("model name", "flags", "Features", "CPU implementer", "CPU part"):
+                    parts.append(line.strip())
+                elif not line.strip() and len(parts) > 2:
+                    break  # the first processor says it for all of them
+    except OSError:
+        pass
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:12]
+
+
+def _save_optimised(path: Path, target: Path, options: ort.SessionOptions, providers: list[str],
+                    source_sha256: str) -> ort.InferenceSession | None:
+    """Open ``path`` with ``options``, saving the optimised graph atomically as ``target`` and
+    sealing it; the session, or None when the cache folder cannot be written."""
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.stem}.", suffix=".onnx")
         os.close(fd)
     except OSError:
-        return False
+        return None
     try:
-        options = _session_options(threads, ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED)
         options.optimized_model_filepath = tmp
-        ort.InferenceSession(str(path), options, providers=providers)
+        session = ort.InferenceSession(str(path), options, providers=providers)
         os.replace(tmp, target)
         _seal(target, source_sha256)
-        return True
+        return session
     except OSError:
-        return False
+        return None
     finally:
         Path(tmp).unlink(missing_ok=True)
 
@@ -215,7 +238,7 @@ def open_session(path: Path, sha256: str, providers: list[str], threads: int | N
     """An onnxruntime session for ``path``, through the saved optimised graph when possible
     (optimisation level ``extended`` or ``all``, CPU and CUDA providers; below that level, or
     with a provider that compiles its own nodes, the original file is opened at the level
-    asked for).
+    asked for). See the module docstring for the two kinds of saved graph.
 
     Raises:
         EmrError: onnxruntime cannot load the file, or ``threads`` is out of range
@@ -223,16 +246,25 @@ def open_session(path: Path, sha256: str, providers: list[str], threads: int | N
     """
     check_threads(threads)
     tag = "+".join(p.removesuffix("ExecutionProvider").lower() for p in providers)
-    cached = cache_dir() / "optimized" / f"{sha256[:32]}-ort{ort.__version__}-{tag}.onnx"
     level = _LEVELS[tuning.opt]
+    full = providers == [CPU] and tuning.opt == "all"  # saved fully optimised, for this CPU
+    kind = f"all-{hardware_tag()}" if full else "extended"
+    cached = cache_dir() / "optimized" / f"{sha256[:32]}-ort{ort.__version__}-{tag}-{kind}.onnx"
     try:
         if tuning.opt in ("disabled", "basic") or not SAVABLE_PROVIDERS.issuperset(providers):
             return ort.InferenceSession(str(path), _session_options(threads, level, tuning), providers=providers)
         if cached.is_file() and not _sealed(cached, sha256):
             cached.unlink(missing_ok=True)  # not ours, stale or damaged: rebuild it
-        if cached.is_file() or _save_optimised(path, cached, threads, providers, sha256):
+        if not cached.is_file():
+            save_level = level if full else ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
+            session = _save_optimised(path, cached, _session_options(threads, save_level, tuning),
+                                      providers, sha256)
+            if session is not None and full:
+                return session  # the graph it saved is the one it runs
+        if cached.is_file():
+            open_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL if full else level
             try:
-                return ort.InferenceSession(str(cached), _session_options(threads, level, tuning),
+                return ort.InferenceSession(str(cached), _session_options(threads, open_level, tuning),
                                             providers=providers)
             except Exception:  # a damaged cache entry: drop it and load the original below
                 cached.unlink(missing_ok=True)

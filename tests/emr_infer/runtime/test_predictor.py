@@ -12,6 +12,7 @@ from emr_infer.runtime.predictor import (
     IntrinsicsFallbackWarning, Predictor, default_intrinsics, resolve_baseline, resolve_intrinsics,
 )
 from emr_infer.runtime.session import CPU, ProviderFallbackWarning, cache_dir, resolve_providers
+from emr_infer.runtime.tuning import SessionTuning
 
 from tests.emr_infer.conftest import (DEPTH_PER_BASELINE, FIXTURE_WH, TRANSLATION, build_fixture_model,
                                      fixture_transform)
@@ -183,6 +184,41 @@ def test_optimised_graph_is_saved_once_and_a_damaged_one_rebuilt(tmp_path, monke
     assert again.info.sha256 == first.info.sha256
     image = np.zeros((96, 320, 3), np.uint8)
     assert again.predict(image, image, default_intrinsics(320, 96)).depth1.shape == (96, 320)
+
+
+def test_the_cpu_graph_is_saved_fully_optimised_for_this_cpu_and_runs_the_same(tmp_path, monkeypatch):
+    # At level all on the CPU the cache keeps the graph with its CPU-specific layout, named by
+    # the hardware tag: another CPU gets a graph of its own, level extended the portable one.
+    pytest.importorskip("onnx")
+    from emr_infer.runtime import session
+
+    monkeypatch.setenv("EMR_CACHE_DIR", str(tmp_path / "cache"))
+    path = build_fixture_model(tmp_path / "m.onnx")
+    image = np.zeros((96, 320, 3), np.uint8)
+    image[30:60, 100:200] = 200
+    cold = Predictor(path, threads=1)  # the session that saved the graph
+    [saved] = (cache_dir() / "optimized").glob("*.onnx")
+    assert saved.name.endswith(f"-cpu-all-{session.hardware_tag()}.onnx")
+    warm = Predictor(path, threads=1)  # opened from the saved graph, optimisation off
+    plain = Predictor(path, threads=1, tuning=SessionTuning(opt="disabled"))  # the file itself
+    results = [p.predict(image, image, default_intrinsics(320, 96)) for p in (cold, warm, plain)]
+    for other in results[1:]:
+        np.testing.assert_allclose(other.depth1, results[0].depth1, rtol=1e-6)
+        np.testing.assert_allclose(other.se3_field, results[0].se3_field, rtol=1e-6, atol=1e-7)
+    assert np.array_equal(results[0].depth1, results[1].depth1)  # the same graph, bit for bit
+    here = session.hardware_tag()
+    monkeypatch.setattr(session, "hardware_tag", lambda: "0123456789ab")
+    Predictor(path, threads=1)
+    Predictor(path, threads=1, tuning=SessionTuning(opt="extended"))
+    kinds = sorted(f.name.split("-cpu-")[1] for f in (cache_dir() / "optimized").glob("*.onnx"))
+    assert kinds == sorted([f"all-{here}.onnx", "all-0123456789ab.onnx", "extended.onnx"])
+
+
+def test_the_hardware_tag_is_stable_and_short():
+    from emr_infer.runtime.session import hardware_tag
+
+    assert hardware_tag() == hardware_tag()
+    assert len(hardware_tag()) == 12 and int(hardware_tag(), 16) >= 0
 
 
 @pytest.mark.skipif("AzureExecutionProvider" not in ort.get_available_providers(),
