@@ -71,6 +71,10 @@ def _print_result(result) -> None:
                    f"{report.depth_abs_rel:.3g}")
         for name, value in report.rel_l2.items():
             click.echo(f"  rel. L2 {name:<13} {value:.3g}")
+    if result.preoptimised_change is not None:
+        worst = max(result.preoptimised_change.values())
+        click.echo(f"pre-optimised at onnxruntime's basic level: largest rel. L2 change of an "
+                   f"output against the plain graph {worst:.3g}")
 
 
 @click.command("export")
@@ -89,23 +93,28 @@ def _print_result(result) -> None:
               help="fp16 convolutions (geometry, correlation and sampling stay fp32).")
 @click.option("--int8", is_flag=True,
               help="Static int8 quantisation of the convolutions (synthetic calibration).")
+@click.option("--preoptimise", is_flag=True,
+              help="Ship onnxruntime's basic-level rewrite of the fp32 graph (standard ONNX, "
+                   "about half the nodes, a shorter first session), checked against the plain one.")
 @click.option("--opset", type=click.IntRange(min=16), default=17, show_default=True, help="ONNX opset.")
 @click.option("--out", "-o", "out_path", type=click.Path(dir_okay=False), required=True,
               help="ONNX file to write (atomically).")
-def export_cmd(checkpoint, preset, random_init, seed, iters, size_wh, fp16, int8, opset,
-               out_path) -> None:
+def export_cmd(checkpoint, preset, random_init, seed, iters, size_wh, fp16, int8, preoptimise,
+               opset, out_path) -> None:
     """Export a model to ONNX with ITERS unrolled iterations at a fixed size."""
     if fp16 and int8:
         raise EmrError("--fp16 and --int8 exclude each other")
+    if preoptimise and (fp16 or int8):
+        raise EmrError("--preoptimise takes the fp32 graph; it excludes --fp16 and --int8")
     _require_torch()
     from export.onnx_export import export_model
 
     source, label = _source(checkpoint, preset, random_init, seed)
     precision = "fp16" if fp16 else "int8" if int8 else "fp32"
     click.echo(f"exporting {label}: N = {iters}, {size_wh[0]}x{size_wh[1]}, opset {opset}, "
-               f"{precision}")
+               f"{precision}{', pre-optimised' if preoptimise else ''}")
     _print_result(export_model(source, out_path, iters=iters, size_wh=size_wh, opset=opset,
-                               precision=precision))
+                               precision=precision, preoptimised=preoptimise))
 
 
 if __name__ == "__main__":  # a source checkout without an install (no entry point)

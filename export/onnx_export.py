@@ -15,7 +15,10 @@ Pipeline (:func:`export_model`):
    size, outputs with units, the model config, the training record or ``"untrained"``.
 4. ``fp16``/``int8`` (:mod:`export.precision`) are derived from the fp32 graph, measured
    against it on synthetic pairs, and refused beyond :data:`export.precision.BOUNDS`.
-5. The file is written atomically: everything happens in a hidden temporary folder beside the
+5. With ``preoptimise`` (fp32 only), the graph is replaced by its onnxruntime basic-level
+   rewrite (:mod:`export.preoptimise`: standard ONNX, about half the nodes, a shorter first
+   session), checked against the plain graph on synthetic pairs.
+6. The file is written atomically: everything happens in a hidden temporary folder beside the
    destination, which then replaces it with ``os.replace``; a failed export leaves the
    destination untouched and no temporary behind.
 """
@@ -42,6 +45,7 @@ from export.frames import random_feed, synthetic_feed
 from export.graph import compact_names, inline_identity_initializers, node_count
 from export.metadata import PRECISIONS, build_metadata, read_metadata, set_metadata
 from export.precision import PrecisionReport, check, convert_fp16, measure, quantize_int8
+from export.preoptimise import preoptimise
 from models_src.config import to_dict
 from models_src.contract_wrapper import ContractWrapper, contract_shape
 
@@ -65,6 +69,8 @@ class ExportResult:
         seconds: wall time of the whole export.
         precision: "fp32", "fp16" or "int8".
         precision_report: accuracy against fp32 (reduced precision only).
+        preoptimised_change: worst relative L2 change of each output against the plain graph
+            (pre-optimised exports only).
     """
 
     path: Path
@@ -73,6 +79,7 @@ class ExportResult:
     seconds: float
     precision: str
     precision_report: PrecisionReport | None
+    preoptimised_change: dict[str, float] | None = None
 
 
 Source = nn.Module | str | os.PathLike
@@ -96,7 +103,8 @@ def resolve_source(model_or_checkpoint: Source, training_info: TrainingInfo
     return model, to_dict(config), training_info if training_info is not None else stored
 
 
-def _check_request(iters: int, size_wh: tuple[int, int], opset: int, precision: str) -> None:
+def _check_request(iters: int, size_wh: tuple[int, int], opset: int, precision: str,
+                   preoptimised: bool = False) -> None:
     if int(iters) < 1:
         raise EmrError(f"--iters must be at least 1, got {iters}")
     width, height = size_wh
@@ -107,6 +115,8 @@ def _check_request(iters: int, size_wh: tuple[int, int], opset: int, precision: 
                        f"(default {DEFAULT_OPSET})")
     if precision not in PRECISIONS:
         raise EmrError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if preoptimised and precision != "fp32":
+        raise EmrError(f"only an fp32 export can be pre-optimised (asked for {precision})")
 
 
 def _check_size_for(config: Mapping[str, Any], size_wh: tuple[int, int]) -> None:
@@ -185,9 +195,10 @@ def _reduce(precision: str, fp32_path: Path, tmp: Path, size_wh: tuple[int, int]
 
 
 def _build(model: nn.Module, tmp: Path, *, iters: int, size_wh: tuple[int, int], opset: int,
-           precision: str, config: dict[str, Any], training: TrainingInfo
-           ) -> tuple[Path, PrecisionReport | None]:
-    """Trace, describe and (optionally) reduce the model inside ``tmp``; the file to publish."""
+           precision: str, config: dict[str, Any], training: TrainingInfo, preoptimised: bool
+           ) -> tuple[Path, PrecisionReport | None, dict[str, float] | None]:
+    """Trace, describe and (optionally) reduce or pre-optimise the model inside ``tmp``; the
+    file to publish, its precision report and its change from pre-optimisation."""
     proto = trace_to_onnx(model, tmp / "traced.onnx", iters=iters, size_wh=size_wh, opset=opset)
     metadata = build_metadata(config=config, iters=iters, size_wh=size_wh, precision="fp32",
                               training_info=training, opset=opset,
@@ -195,18 +206,22 @@ def _build(model: nn.Module, tmp: Path, *, iters: int, size_wh: tuple[int, int],
     set_metadata(proto, metadata)
     fp32 = tmp / "fp32.onnx"
     onnx.save(proto, str(fp32))
+    if preoptimised:
+        basic = tmp / "basic.onnx"
+        return basic, None, preoptimise(fp32, basic, [synthetic_feed(size_wh, s) for s in CHECK_SEEDS])
     if precision == "fp32":
-        return fp32, None
-    return _reduce(precision, fp32, tmp, size_wh, metadata)
+        return fp32, None, None
+    return (*_reduce(precision, fp32, tmp, size_wh, metadata), None)
 
 
 def export_model(model_or_checkpoint: Source, out_path: str | os.PathLike, *, iters: int,
                  size_wh: tuple[int, int] = DEFAULT_SIZE_WH, opset: int = DEFAULT_OPSET,
-                 precision: str = "fp32", training_info: TrainingInfo = None) -> ExportResult:
+                 precision: str = "fp32", training_info: TrainingInfo = None,
+                 preoptimised: bool = False) -> ExportResult:
     """Export and describe the result (see :func:`export_onnx` for the arguments)."""
     start = time.perf_counter()
     size_wh, iters = (int(size_wh[0]), int(size_wh[1])), int(iters)
-    _check_request(iters, size_wh, opset, precision)
+    _check_request(iters, size_wh, opset, precision, preoptimised)
     model, config, training = resolve_source(model_or_checkpoint, training_info)
     _check_size_for(config, size_wh)
     out = Path(out_path)
@@ -214,18 +229,21 @@ def export_model(model_or_checkpoint: Source, out_path: str | os.PathLike, *, it
     was_training = model.training
     try:
         with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
-            final, report = _build(model.eval(), Path(tmp), iters=iters, size_wh=size_wh, opset=opset,
-                                   precision=precision, config=config, training=training)
+            final, report, change = _build(model.eval(), Path(tmp), iters=iters, size_wh=size_wh,
+                                           opset=opset, precision=precision, config=config,
+                                           training=training, preoptimised=preoptimised)
             nodes = node_count(onnx.load(str(final), load_external_data=False))
             os.replace(final, out)
     finally:
         model.train(was_training)
-    return ExportResult(out, out.stat().st_size, nodes, time.perf_counter() - start, precision, report)
+    return ExportResult(out, out.stat().st_size, nodes, time.perf_counter() - start, precision, report,
+                        change)
 
 
 def export_onnx(model_or_checkpoint: Source, out_path: str | os.PathLike, *, iters: int,
                 size_wh: tuple[int, int] = DEFAULT_SIZE_WH, opset: int = DEFAULT_OPSET,
-                precision: str = "fp32", training_info: TrainingInfo = None) -> Path:
+                precision: str = "fp32", training_info: TrainingInfo = None,
+                preoptimised: bool = False) -> Path:
     """Export an EMR model to ONNX under the runtime contract.
 
     Args:
@@ -238,16 +256,18 @@ def export_onnx(model_or_checkpoint: Source, out_path: str | os.PathLike, *, ite
         precision: "fp32", "fp16" or "int8".
         training_info: the training record to store; None means the checkpoint's own record, or
             "untrained" for a model object (a random initialisation must be labelled so).
+        preoptimised: write onnxruntime's basic-level rewrite of the fp32 graph
+            (:mod:`export.preoptimise`).
 
     Returns:
         ``out_path`` as a Path.
 
     Raises:
-        EmrError: bad arguments, an unreadable checkpoint, or a reduced-precision file beyond
-            its accuracy bound. Nothing is written then.
+        EmrError: bad arguments, an unreadable checkpoint, or a reduced-precision or
+            pre-optimised file beyond its accuracy bound. Nothing is written then.
     """
     return export_model(model_or_checkpoint, out_path, iters=iters, size_wh=size_wh, opset=opset,
-                        precision=precision, training_info=training_info).path
+                        precision=precision, training_info=training_info, preoptimised=preoptimised).path
 
 
 def describe(path: str | os.PathLike) -> dict[str, str]:
