@@ -1,7 +1,9 @@
 """Where the cold start goes ([fast-infer]): onnxruntime session creation from a model file at
-each optimisation level, from a copy pre-optimised at the basic level (standard ONNX operators)
-and from the extended graph the runtime's cache keeps; and the cost of the 16-bit PNG encodes of
-the kitti output group by compression level. Run with nothing else on the cores:
+each optimisation level, from a copy pre-optimised at the basic level (standard ONNX operators;
+the bundled file is one since `emr export --preoptimise`), from the extended graph the runtime's
+cache keeps with CUDA, and from the fully optimised graph it keeps for the CPU (opened with
+optimisation off); and the cost of the 16-bit PNG encodes of the kitti output group by
+compression level. Run with nothing else on the cores:
 
     python docs/perf/startup_levels.py [MODEL.onnx]     (default: the bundled model)
 """
@@ -33,6 +35,9 @@ for name, level in (("extended", L.ORT_ENABLE_EXTENDED), ("all", L.ORT_ENABLE_AL
 ext = os.path.join(d, "ext.onnx")
 ort.InferenceSession(M, opts(L.ORT_ENABLE_EXTENDED, ext), providers=["CPUExecutionProvider"])
 t = time.perf_counter(); ort.InferenceSession(ext, opts(L.ORT_ENABLE_ALL), providers=["CPUExecutionProvider"]); print(f"session from extended file at all: {time.perf_counter()-t:.2f} s")
+full = os.path.join(d, "all.onnx")
+t = time.perf_counter(); ort.InferenceSession(M, opts(L.ORT_ENABLE_ALL, full), providers=["CPUExecutionProvider"]); print(f"session at all saving the graph: {time.perf_counter()-t:.2f} s")
+t = time.perf_counter(); ort.InferenceSession(full, opts(L.ORT_DISABLE_ALL), providers=["CPUExecutionProvider"]); print(f"session from all-level file, optimisation off: {time.perf_counter()-t:.2f} s")
 # PNG encode of KITTI-size 16-bit images like the kitti group's
 cv2.setNumThreads(1)
 rng = np.random.default_rng(0)
