@@ -26,10 +26,8 @@ Reference (princeton-vl/RAFT-3D ``se3_field.step_inplace`` + lietorch
   lietorch a89fd64 uses exactly this; some copies of the older ``se3_builder.cu`` have
   ``(Y/Z, -X/Z)``, which is not the derivative and is not reproduced here.
 - Changed: ``points`` receive autograd gradients (the reference returns none; detach
-  them at the call site to match); the system is solved by Gauss-Jordan elimination
-  (:mod:`models_src.geometry.solve`, fewer ONNX nodes than lietorch's Cholesky) whose pivots,
-  the Cholesky factor's squared diagonal, are floored at a positive epsilon instead of
-  lietorch's negative one (no NaN on an indefinite system); any embedding
+  them at the call site to match); the Cholesky pivots are floored at a positive epsilon
+  instead of lietorch's negative one (no NaN on an indefinite system); any embedding
   width is accepted (the kernel has a fixed ``AE_DIM`` of 32).
 """
 
@@ -38,7 +36,7 @@ from dataclasses import dataclass
 import torch
 from torch.utils.checkpoint import checkpoint as _checkpoint
 
-from models_src.geometry.solve import spd_solve
+from models_src.geometry.cholesky import cholesky_solve
 from models_src.geometry.se3 import se3_exp
 
 #: Residual gate of the reference kernel, pixels at 1/8 resolution.
@@ -276,5 +274,5 @@ def dense_se3_step(transform, points, target, weight, embedding, intrinsics, *, 
     gates = Gates(radius=radius, min_depth=min_depth, max_residual=max_residual)
     hess, grad = build_normal_equations(transform, points, target, weight, embedding * embedding_scale,
                                         intrinsics, gates=gates, tile=tile, use_checkpoint=use_checkpoint)
-    dx = spd_solve(damp(hess, lm, ep), grad)
+    dx = cholesky_solve(damp(hess, lm, ep), grad)
     return se3_exp(dx) @ transform

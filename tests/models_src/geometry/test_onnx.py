@@ -10,7 +10,7 @@ import onnx
 import pytest
 import torch
 
-from models_src.geometry import dense_se3, ego, projective, se3, solve, upsample
+from models_src.geometry import cholesky, dense_se3, ego, projective, se3, upsample
 from models_src.geometry.corr import CorrPyramid
 from tests.models_src.geometry.helpers import (export_onnx, intrinsics, random_depth, random_twists,
                                                relative_error, run_onnx)
@@ -56,7 +56,7 @@ def _corr_inputs(seed):
 CASES = {
     "se3_exp": (se3.se3_exp, lambda s: (_twists(s),)),
     "se3_log": (se3.se3_log, lambda s: (se3.se3_exp(_twists(s)),)),
-    "spd_solve": (solve.spd_solve, _spd),
+    "cholesky_solve": (cholesky.cholesky_solve, _spd),
     "dense_se3_step": (lambda *a: dense_se3.dense_se3_step(*a), _dense_inputs),
     "corr_pyramid": (lambda f1, f2, c: CorrPyramid(f1, f2)(c), _corr_inputs),
     "upsample_se3": (lambda t, m: upsample.upsample_se3(t, m), lambda s: (_field(s), torch.randn(1, 576, H8, W8))),

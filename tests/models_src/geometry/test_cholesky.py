@@ -1,9 +1,9 @@
-"""The SPD solve of the Dense-SE3 layer: agreement with torch.linalg.solve, gradients, pivot floor."""
+"""Unrolled Cholesky solve: agreement with torch.linalg.solve, gradients, pivot clamp."""
 
 import pytest
 import torch
 
-from models_src.geometry.solve import spd_solve
+from models_src.geometry.cholesky import cholesky_solve
 
 
 def random_spd(shape: tuple, n: int, seed: int, dtype=torch.float64) -> torch.Tensor:
@@ -14,7 +14,7 @@ def random_spd(shape: tuple, n: int, seed: int, dtype=torch.float64) -> torch.Te
 
 def test_golden_2x2():
     # [[4, 2], [2, 3]] x = [2, 1]  ->  x = [0.5, 0]
-    x = spd_solve(torch.tensor([[4.0, 2.0], [2.0, 3.0]]), torch.tensor([2.0, 1.0]))
+    x = cholesky_solve(torch.tensor([[4.0, 2.0], [2.0, 3.0]]), torch.tensor([2.0, 1.0]))
     torch.testing.assert_close(x, torch.tensor([0.5, 0.0]))
 
 
@@ -23,7 +23,7 @@ def test_golden_2x2():
 def test_matches_linalg_solve(shape, n):
     matrix = random_spd(shape, n, seed=n)
     rhs = torch.randn(*shape, n, dtype=torch.float64)
-    torch.testing.assert_close(spd_solve(matrix, rhs), torch.linalg.solve(matrix, rhs), atol=1e-9, rtol=1e-9)
+    torch.testing.assert_close(cholesky_solve(matrix, rhs), torch.linalg.solve(matrix, rhs), atol=1e-9, rtol=1e-9)
 
 
 def test_float32_damped_system_like_the_dense_layer():
@@ -33,7 +33,7 @@ def test_float32_damped_system_like_the_dense_layer():
     matrix = matrix + torch.diag_embed(1e-4 * torch.diagonal(matrix, dim1=-2, dim2=-1) + 10)
     rhs = torch.randn(64, 6, dtype=torch.float64) * scale
     expected = torch.linalg.solve(matrix, rhs)
-    actual = spd_solve(matrix.float(), rhs.float()).double()
+    actual = cholesky_solve(matrix.float(), rhs.float()).double()
     assert ((actual - expected).norm(dim=-1) / expected.norm(dim=-1)).max() < 1e-4
 
 
@@ -41,7 +41,7 @@ def test_reads_only_the_lower_triangle():
     matrix = random_spd((4,), 6, seed=3)
     rhs = torch.randn(4, 6, dtype=torch.float64)
     garbage = matrix + torch.triu(torch.randn(4, 6, 6, dtype=torch.float64), diagonal=1)
-    torch.testing.assert_close(spd_solve(garbage, rhs), spd_solve(matrix, rhs))
+    torch.testing.assert_close(cholesky_solve(garbage, rhs), cholesky_solve(matrix, rhs))
 
 
 def test_gradcheck():
@@ -49,7 +49,7 @@ def test_gradcheck():
     rhs = torch.randn(2, 6, dtype=torch.float64, requires_grad=True)
     # Differentiate through a symmetric parametrisation, as H is symmetric in the layer.
     base = torch.linalg.cholesky(matrix).requires_grad_()
-    assert torch.autograd.gradcheck(lambda low, b: spd_solve(low @ low.transpose(-1, -2), b), (base, rhs))
+    assert torch.autograd.gradcheck(lambda low, b: cholesky_solve(low @ low.transpose(-1, -2), b), (base, rhs))
 
 
 def test_gradients_match_linalg_solve():
@@ -57,7 +57,7 @@ def test_gradients_match_linalg_solve():
     rhs = torch.randn(3, 6, dtype=torch.float64)
     weights = torch.randn(3, 6, dtype=torch.float64)
     grads = []
-    for solve in (spd_solve, torch.linalg.solve):
+    for solve in (cholesky_solve, torch.linalg.solve):
         m, b = matrix.clone().requires_grad_(), rhs.clone().requires_grad_()
         (solve(0.5 * (m + m.transpose(-1, -2)), b) * weights).sum().backward()
         grads.append((m.grad, b.grad))
@@ -66,14 +66,5 @@ def test_gradients_match_linalg_solve():
 
 
 def test_singular_system_stays_finite():
-    x = spd_solve(torch.zeros(2, 6, 6), torch.ones(2, 6))
+    x = cholesky_solve(torch.zeros(2, 6, 6), torch.ones(2, 6))
     assert torch.isfinite(x).all()
-
-
-def test_a_floored_pivot_solves_the_system_the_floored_cholesky_factor_gives():
-    # [[4, 2], [2, 3]] x = [1, 1]: x = [1/8, 1/4]. Its pivots (the Cholesky factor's squared
-    # diagonal) are 4 and 3 - 1 = 2. A floor of 3 lifts the second to 3, as a Cholesky pivot
-    # floored before its square root would: the system becomes [[4, 2], [2, 4]], x = [1/6, 1/6].
-    matrix, rhs = torch.tensor([[4.0, 2.0], [2.0, 3.0]], dtype=torch.float64), torch.ones(2, dtype=torch.float64)
-    torch.testing.assert_close(spd_solve(matrix, rhs), torch.tensor([1 / 8, 1 / 4], dtype=torch.float64))
-    torch.testing.assert_close(spd_solve(matrix, rhs, pivot_eps=3.0), torch.tensor([1 / 6, 1 / 6], dtype=torch.float64))
