@@ -69,7 +69,7 @@ else
   emr train --out "$RUN" --resume --time-limit "$LIMIT" --pack-to "$DOC/last.pt" --quiet
 fi
 gzip -9nc "$RUN/train_log.jsonl" > "$LOG"
-emr export --checkpoint "$RUN/final.pt" --iters 12 --size 400x120 -o "$RUN/$NAME.onnx"
+emr export --checkpoint "$RUN/final.pt" --iters 12 --size 400x120 --preoptimise -o "$RUN/$NAME.onnx"
 emr card --model "$RUN/$NAME.onnx" --synthetic-tree "$CARD_TREE" --json "$DOC/card_$NAME.json" \
   --markdown "$DOC/card_$NAME.md"
 # shellcheck disable=SC2046  # the logs of every run, in order
