@@ -104,8 +104,6 @@ def export_cmd(checkpoint, preset, random_init, seed, iters, size_wh, fp16, int8
     """Export a model to ONNX with ITERS unrolled iterations at a fixed size."""
     if fp16 and int8:
         raise EmrError("--fp16 and --int8 exclude each other")
-    if preoptimise and (fp16 or int8):
-        raise EmrError("--preoptimise takes the fp32 graph; it excludes --fp16 and --int8")
     _require_torch()
     from export.onnx_export import export_model
 

@@ -39,11 +39,15 @@ def compare(actual: Mapping[str, np.ndarray], expected: Mapping[str, np.ndarray]
     return {name: rel_l2(actual[name], expected[name]) for name in OUTPUT_NAMES}
 
 
-def onnx_session(onnx_path: str | os.PathLike, threads: int | None = None) -> ort.InferenceSession:
-    """A CPU onnxruntime session of an exported file (all graph optimisations on)."""
+def onnx_session(onnx_path: str | os.PathLike, threads: int | None = None, *,
+                 optimised: bool = True) -> ort.InferenceSession:
+    """A CPU onnxruntime session of an exported file: all graph optimisations on, or with
+    ``optimised=False`` none (the file's own graph runs as written)."""
     options = ort.SessionOptions()
     options.intra_op_num_threads = 0 if threads is None else threads
     options.log_severity_level = 3
+    if not optimised:
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
     return ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
 
 

@@ -21,8 +21,8 @@ onnxruntime- and CPU-specific nodes and are left to the runtime's graph cache
 3. The opset imports are cut to the domains the nodes use, and the model checked (full
    checker, strict shape inference); the metadata is the source's plus
    ``emr.preoptimised``.
-4. Both files run on synthetic pairs; a relative L2 change above :data:`BOUND` on any contract
-   output is refused.
+4. Both files run as written (optimisation off) on synthetic pairs; a relative L2 change above
+   :data:`BOUND` on any contract output is refused.
 """
 
 from __future__ import annotations
@@ -151,8 +151,10 @@ def basic_level_graph(source: str | os.PathLike, target: str | os.PathLike) -> o
 def max_change(plain: str | os.PathLike, optimised: str | os.PathLike, feeds: Sequence[Feed]
                ) -> dict[str, float]:
     """Relative L2 change of each contract output of ``optimised`` against ``plain``, the worst
-    over ``feeds``."""
-    ref_session, new_session = onnx_session(plain), onnx_session(optimised)
+    over ``feeds``. Both graphs run as written (no runtime optimisation), so the check covers
+    the rewrite itself and not what onnxruntime would make of either file."""
+    ref_session = onnx_session(plain, optimised=False)
+    new_session = onnx_session(optimised, optimised=False)
     worst = dict.fromkeys(OUTPUT_NAMES, 0.0)
     for feed in feeds:
         ref, new = run_onnx(ref_session, feed), run_onnx(new_session, feed)

@@ -23,6 +23,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -172,10 +173,11 @@ def _sealed(cached: Path, source_sha256: str) -> bool:
     return source == source_sha256 and recorded == file_sha256(cached)
 
 
+@functools.cache
 def hardware_tag() -> str:
     """Twelve hex digits naming what a fully optimised CPU graph depends on: the machine
     architecture, the CPU model and its instruction-set flags (onnxruntime's blocked NCHWc
-    layout picks its block size from them)."""
+    layout picks its block size from them). Read once per process."""
     parts = [platform.machine(), platform.processor()]
     try:
         with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as handle:
