@@ -14,7 +14,7 @@ from emr_infer.errors import EmrError  # noqa: E402
 from models_src.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from export.frames import synthetic_feed  # noqa: E402
 from export.graph import compact_names, inline_identity_initializers  # noqa: E402
-from export.onnx_export import resolve_source  # noqa: E402
+from export.onnx_export import DEFAULT_OPSET, resolve_source  # noqa: E402
 from models_src.contract_wrapper import ContractWrapper, contract_shape, registered_disparity  # noqa: E402
 from models_src.config import compact  # noqa: E402
 from tests.export.helpers import FAST_SIZE, kitti_intrinsics, kitti_pair_feed  # noqa: E402
@@ -45,6 +45,12 @@ def test_wrapper_refuses_zero_iterations():
         ContractWrapper(torch.nn.Identity(), 0)
 
 
+def _model(graph: onnx.GraphProto) -> onnx.ModelProto:
+    """``graph`` stamped with the exporter's opset (onnx's own default can be newer than any
+    onnxruntime release supports)."""
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", DEFAULT_OPSET)])
+
+
 def test_identity_initializers_are_inlined():
     w = numpy_helper.from_array(np.ones((1, 1, 1, 1), np.float32), "w")
     nodes = [helper.make_node("Identity", ["w"], ["w_alias"]),
@@ -52,7 +58,7 @@ def test_identity_initializers_are_inlined():
              helper.make_node("Identity", ["y"], ["z"])]
     x, z = (helper.make_tensor_value_info(n, TensorProto.FLOAT, [1, 1, 2, 2]) for n in "xz")
     graph = helper.make_graph(nodes, "g", [x], [z], [w])
-    model = helper.make_model(graph)
+    model = _model(graph)
     assert inline_identity_initializers(model) == 1
     expected = [("Conv", ["x", "w"]), ("Identity", ["y"])]
     assert [(n.op_type, list(n.input)) for n in model.graph.node] == expected
@@ -70,7 +76,7 @@ def test_compact_names_renames_only_intermediate_tensors_and_computes_the_same()
              helper.make_node("Neg", ["/model/Relu_output_0"], ["z"], name="/model/Neg")]
     x, z = (helper.make_tensor_value_info(n, TensorProto.FLOAT, [1, 1, 2, 2]) for n in "xz")
     graph = helper.make_graph(nodes, "g", [x], [z], [w])
-    model = onnx.shape_inference.infer_shapes(helper.make_model(graph))
+    model = onnx.shape_inference.infer_shapes(_model(graph))
     assert len(model.graph.value_info) == 2
     before = model.SerializeToString()
     assert compact_names(model) == 2
