@@ -4,8 +4,9 @@ onnxruntime rewrites a graph each time it opens one from an ONNX file. The basic
 rewrites (constant folding, removal of redundant nodes, Conv fusions with Add, Mul and
 BatchNormalization) give standard ONNX operators only and run before the graph is placed on
 providers, so their result is valid for every execution provider and machine. Doing them at
-export time halves the compact N = 12 graph (22,318 nodes, 7,469 of them Constant, against
-11,651 with the Expand nodes of step 2) and shortens the first session of a fresh install; the extended and all levels add
+export time halves the compact N = 12 graph (18,359 nodes since the one-table correlation lookup,
+against 9,732 with the Expand nodes of step 2; 22,318 against 11,651 before it) and shortens the
+first session of a fresh install; the extended and all levels add
 onnxruntime- and CPU-specific nodes and are left to the runtime's graph cache
 (:mod:`emr_infer.runtime.session`).
 

@@ -95,3 +95,47 @@ def test_gradients_reach_coordinates_and_features():
     coords = (torch.rand(1, HEIGHT, WIDTH, 2) * 10).requires_grad_()
     CorrPyramid(f1, f2)(coords).square().sum().backward()
     assert all(torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0 for t in (f1, f2, coords))
+
+
+def _per_level_reference(f1, f2, coords, levels=4, radius=3):
+    """The lookup as it was written before the levels shared one table: one gather and one
+    blend per level (the model's outputs must not change by a bit)."""
+    batch, dim, height, width = f1.shape
+    volume = (torch.matmul(f1.reshape(batch, dim, -1).transpose(1, 2), f2.reshape(batch, dim, -1))
+              * REFERENCE_SCALE).reshape(batch * height * width, 1, height, width)
+    maps = [volume]
+    for _ in range(levels - 1):
+        maps.append(F.avg_pool2d(maps[-1], 2, stride=2))
+    flat = coords.reshape(-1, 2)
+    side = 2 * radius + 2
+    out = []
+    for level, vol in enumerate(maps):
+        h, w = vol.shape[-2:]
+        c = flat / 2**level
+        base = torch.floor(c)
+        frac = c - base
+        offsets = torch.arange(side, dtype=c.dtype) - radius
+        xs, ys = base[:, 0:1] + offsets, base[:, 1:2] + offsets
+        inside = ((xs >= 0) & (xs <= w - 1))[:, :, None] & ((ys >= 0) & (ys <= h - 1))[:, None, :]
+        idx = ys.clamp(0, h - 1)[:, None, :] * w + xs.clamp(0, w - 1)[:, :, None]
+        win = torch.gather(vol.reshape(-1, h * w), 1, idx.reshape(-1, side * side).long())
+        win = win.reshape(-1, side, side) * inside.to(win.dtype)
+        fx, fy = frac[:, 0, None, None], frac[:, 1, None, None]
+        out.append(((1 - fx) * (1 - fy) * win[:, :-1, :-1] + fx * (1 - fy) * win[:, 1:, :-1]
+                    + (1 - fx) * fy * win[:, :-1, 1:] + fx * fy * win[:, 1:, 1:]).reshape(-1, (side - 1) ** 2))
+    return torch.cat(out, -1).reshape(batch, height, width, -1).permute(0, 3, 1, 2)
+
+
+@pytest.mark.parametrize("shape", [(1, 15, 50), (2, 12, 40), (1, 8, 8)], ids=["model", "batch2", "one_cell_top"])
+def test_one_table_for_all_levels_is_bit_for_bit_the_per_level_lookup(shape):
+    # Odd sizes (15 x 50 is the compact model's 1/8 grid: levels 15x50, 7x25, 3x12, 1x6) and
+    # centres in, at the edge of, and outside every level.
+    batch, height, width = shape
+    gen = torch.Generator().manual_seed(11)
+    f1, f2 = (torch.randn(batch, 16, height, width, generator=gen) for _ in range(2))
+    coords = torch.rand(batch, height, width, 2, generator=gen) * torch.tensor([width + 12.0, height + 12.0]) - 6
+    coords[0, 0, 0] = torch.tensor([0.0, 0.0])
+    coords[0, -1, -1] = torch.tensor([width - 1.0, height - 1.0])
+    pyramid = CorrPyramid(f1, f2)
+    assert pyramid.sizes[0] == (height, width) and len(pyramid.sizes) == 4
+    assert torch.equal(pyramid(coords), _per_level_reference(f1, f2, coords))
