@@ -21,9 +21,11 @@ never decoded. Sources:
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import shlex
+import threading
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -278,11 +280,40 @@ class FileSource:
         return FileSource(self.kind, self._pairs[:max(count, 1)])
 
     def pairs(self, shard: Shard = Shard()) -> Iterator[FramePair]:
-        """The selected pairs in order; frames are decoded only when ``load()`` is called."""
+        """The selected pairs in order; frames are decoded only when ``load()`` is called.
+
+        Loaded in order, consecutive pairs (k, k+1), (k+1, k+2) decode their shared frame once:
+        the second frame of the last loaded pair is kept, read-only, and handed out again.
+        """
+        last = _LastFrame()
         for index, (first, second, pair_id) in enumerate(self._pairs):
             if shard.selects(index):
                 spec = PairSpec(index, pair_id, str(first), str(second))
-                yield FramePair(spec, lambda a=first, b=second: (load_image(a), load_image(b)))
+                yield FramePair(spec, functools.partial(last.load_pair, first, second))
+
+
+class _LastFrame:
+    """The most recently decoded second frame of a source's pairs, for the next pair's first."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._path: Path | None = None
+        self._image: np.ndarray | None = None
+
+    def load_pair(self, first: Path, second: Path) -> tuple[np.ndarray, np.ndarray]:
+        """Both frames as :func:`load_image` gives them (read-only arrays)."""
+        with self._lock:
+            kept = self._image if self._path == first else None
+        image1 = kept if kept is not None else _read_only(load_image(first))
+        image2 = _read_only(load_image(second))
+        with self._lock:
+            self._path, self._image = second, image2
+        return image1, image2
+
+
+def _read_only(image: np.ndarray) -> np.ndarray:
+    image.flags.writeable = False
+    return image
 
 
 class VideoSource:

@@ -96,7 +96,7 @@ class Prediction:
         """(H, W, 6) float32 twist ``[tau, phi]`` (metres, radians) of each frame-1 pixel's
         transform: bilinear(Log T) of ``se3_model`` (``se3_exp`` of it gives ``se3_field`` to
         float32 precision)."""
-        return resize_twist(self.se3_model, self.image_size).astype(np.float32)
+        return resize_twist(self.se3_model, self.image_size, np.float32)
 
     @functools.cached_property
     def se3_field(self) -> np.ndarray:

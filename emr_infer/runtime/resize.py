@@ -77,10 +77,11 @@ def resize_disparity(disparity: np.ndarray, size_wh: tuple[int, int]) -> np.ndar
     return resize_map(disparity, size_wh) * np.asarray(size_wh[0] / disparity.shape[1], disparity.dtype)
 
 
-def resize_twist(field: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
+def resize_twist(field: np.ndarray, size_wh: tuple[int, int], dtype: type = np.float64) -> np.ndarray:
     """Per-pixel transforms (h, w, 4, 4) -> their twists ``[tau, phi]`` (H, W, 6) at the new
-    size, bilinear(Log T), in float64."""
-    return resize_map(se3_log(field.astype(np.float64)), size_wh)
+    size, bilinear(Log T): the logarithm in float64, the resize in ``dtype`` (float32 resizes
+    about twice as fast and differs by float32 rounding only)."""
+    return resize_map(se3_log(field.astype(np.float64)).astype(dtype, copy=False), size_wh)
 
 
 def resize_se3_field(field: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:

@@ -74,6 +74,29 @@ def test_log_at_pi_rotation():
     np.testing.assert_allclose(np.abs(se3.se3_log(se3.se3_exp(xi))[3]), np.pi, atol=1e-7)
 
 
+@pytest.mark.parametrize("axis", range(3))
+@pytest.mark.parametrize("angle", [0.3, 3.0])
+def test_quaternion_golden_on_every_branch(axis, angle):
+    """A rotation by ``angle`` about a coordinate axis is (sin(angle/2) e_axis, cos(angle/2)):
+    at 0.3 rad Shepperd's method takes the trace branch, at 3.0 rad the axis's own branch."""
+    phi = np.zeros(3)
+    phi[axis] = angle
+    expected = np.zeros(4)
+    expected[axis], expected[3] = np.sin(angle / 2), np.cos(angle / 2)
+    np.testing.assert_allclose(se3._rotation_to_quaternion(se3.so3_exp(phi)), expected, atol=1e-15)
+
+
+def test_log_of_a_field_is_the_log_of_each_transform():
+    """Leading axes (a (3, 5) field) come back in place: each entry as if logged alone."""
+    xi = random_twists(15, seed=7).reshape(3, 5, 6)
+    field = se3.se3_exp(xi)
+    logged = se3.se3_log(field)
+    assert logged.shape == (3, 5, 6)
+    for i, j in np.ndindex(3, 5):
+        np.testing.assert_array_equal(logged[i, j], se3.se3_log(field[i, j]))
+    np.testing.assert_allclose(logged, xi, atol=1e-10)
+
+
 def test_inverse_and_compose():
     T = se3.se3_exp(random_twists(16, seed=3))
     np.testing.assert_allclose(se3.se3_compose(T, se3.se3_inverse(T)), np.broadcast_to(np.eye(4), T.shape), atol=1e-12)

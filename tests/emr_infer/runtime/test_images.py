@@ -1,10 +1,13 @@
 """Loading frames as 8-bit RGB, and the pair sources (files, folders, lists, videos, shards)."""
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
 
 from emr_infer.errors import EmrError
+from emr_infer.runtime import images
 from emr_infer.runtime.images import (ImageConversionWarning, Shard, exif_orientation, load_image, open_source,
                                       to_rgb8)
 
@@ -106,6 +109,27 @@ def test_folder_pairs_are_consecutive_in_natural_order(tmp_path):
     specs = [p.spec for p in source.pairs()]
     assert [(s.pair_id, s.second.rsplit("/", 1)[-1]) for s in specs] == [("frame1", "frame2.png"),
                                                                          ("frame2", "frame10.png")]
+
+
+def test_folder_pairs_decode_each_frame_once_and_hand_out_the_same_frames(tmp_path, monkeypatch):
+    """Pairs (0, 1), (1, 2), (2, 3) loaded in order decode 4 frames, not 6; each pair gets its
+    own two frames (frame k is filled with k), read-only, so that a shared frame cannot be
+    changed under the next pair. A shard's pairs share nothing and decode 2 frames each."""
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    for k in range(4):
+        _write(folder / f"{k}.png", np.full((3, 4, 3), k, np.uint8))
+    decoded = []
+    original = images.load_image
+    monkeypatch.setattr(images, "load_image", lambda path: decoded.append(Path(path).name) or original(path))
+    loaded = [pair.load() for pair in open_source([folder]).pairs()]
+    assert decoded == ["0.png", "1.png", "2.png", "3.png"]
+    assert [(int(a[0, 0, 0]), int(b[0, 0, 0])) for a, b in loaded] == [(0, 1), (1, 2), (2, 3)]
+    assert loaded[1][0] is loaded[0][1] and not loaded[1][0].flags.writeable
+    decoded.clear()
+    loaded = [pair.load() for pair in open_source([folder]).pairs(Shard(0, 2))]
+    assert decoded == ["0.png", "1.png", "2.png", "3.png"]
+    assert [(int(a[0, 0, 0]), int(b[0, 0, 0])) for a, b in loaded] == [(0, 1), (2, 3)]
 
 
 def test_folder_with_colliding_stems_uses_full_names(tmp_path):

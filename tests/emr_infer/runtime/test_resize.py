@@ -8,6 +8,7 @@ from emr_infer.geometry.motion import motion_from_se3_field
 from emr_infer.geometry.se3 import se3_exp, so3_log
 from emr_infer.runtime.resize import (
     OUTPUT_RULES, resize_disparity, resize_flow, resize_image, resize_map, resize_outputs, resize_se3_field,
+    resize_twist,
 )
 from emr_infer.contract import OUTPUT_NAMES
 
@@ -66,6 +67,25 @@ def test_se3_field_interpolates_rotations_in_the_twist_not_the_matrices():
     np.testing.assert_allclose(so3_log(out[:, :3, :3])[:, 2], [0.0, 0.25, 0.75, 1.0], atol=1e-12)
     R = out[:, :3, :3]
     np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), (4, 3, 3)), atol=1e-12)
+
+
+def test_twist_resized_in_float32_is_the_float64_resize_rounded():
+    """The float32 path (the runtime's twist_field) takes the logarithm in float64 and only
+    resizes in float32: a linear twist ramp is reproduced exactly in float64 and to float32
+    rounding in float32."""
+    u = np.arange(4, dtype=np.float64)
+    twists = np.zeros((1, 4, 6))
+    twists[0, :, 2] = 0.5 * u  # tz 0, 0.5, 1, 1.5 m
+    twists[0, :, 4] = 0.1 * u  # a yaw ramp, radians
+    field = se3_exp(twists)
+    wide = resize_twist(field, (8, 1))
+    narrow = resize_twist(field, (8, 1), np.float32)
+    assert wide.dtype == np.float64 and narrow.dtype == np.float32 and narrow.shape == (1, 8, 6)
+    # half-pixel sample positions -0.25, 0.25, ..., 3.25 clamp to 0 and 3 at the ends
+    expected_u = np.clip((np.arange(8) + 0.5) / 2 - 0.5, 0, 3)
+    np.testing.assert_allclose(wide[0, :, 2], 0.5 * expected_u, atol=1e-12)
+    np.testing.assert_allclose(wide[0, :, 4], 0.1 * expected_u, atol=1e-12)
+    np.testing.assert_allclose(narrow, wide, rtol=1e-6, atol=1e-7)
 
 
 def test_ego_motion_is_unchanged():
