@@ -218,6 +218,7 @@ def _run_model(o: dict, console: Console) -> None:
     with warnings_to_stderr():
         predictor = Predictor(None if o["model"] == "default" else o["model"], providers=providers,
                               threads=o["threads"])
+        predictor.wait_optimised()  # every pair on the optimised graph: the same metrics warm or cold
         with model_progress(f"emr eval {split}") as progress:
             result = _evaluate_with_model(o, predictor, baseline, progress)
     extra = {**_model_record(predictor), "baseline": baseline}

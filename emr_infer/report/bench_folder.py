@@ -86,6 +86,7 @@ def folder_worker(spec: FolderSpec) -> FolderRow:
     source = source.head(spec.pairs)
     start = time.perf_counter()
     predictor = Predictor(spec.model, threads=spec.threads)
+    predictor.wait_optimised()  # a cold cache: the optimised graph before anything is timed
     startup = time.perf_counter() - start
     image1, image2 = bench_inputs(predictor.model_size)
     K = default_intrinsics(*predictor.model_size)

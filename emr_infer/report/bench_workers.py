@@ -7,7 +7,8 @@ prints one JSON line: the result, or ``{"error": ...}`` with exit code 2 for an
 :mod:`export.bench_workers` and speak the same protocol (:func:`worker_main`).
 
 - ``onnxruntime``: opens the :class:`~emr_infer.runtime.predictor.Predictor` twice, first with
-  an empty optimised-graph cache (``startup_s``, cold: hashing, optimising, saving), then from
+  an empty optimised-graph cache (``startup_s``, cold: hashing, optimising, saving; without the
+  quick start, whose time to the first output ``docs/perf/cold_start.py`` measures), then from
   the saved graph (``startup_cached_s``); times ``warmup`` + ``runs`` graph runs at the model
   size; optionally profiles two runs (``enable_profiling``) and sums kernel time per stage.
 
@@ -26,7 +27,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import asdict, is_dataclass
+from dataclasses import asdict, is_dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -166,10 +167,11 @@ def _open_twice(spec: BenchSpec):
     with tempfile.TemporaryDirectory(prefix="emr-bench-cache-") as cache:
         os.environ["EMR_CACHE_DIR"] = cache
         seconds = []
-        for _ in range(2):
+        for first in (True, False):
             predictor = None  # let the first session go before the second opens
             start = time.perf_counter()
-            predictor = Predictor(spec.model, providers=spec.providers, threads=spec.threads, tuning=tuning)
+            predictor = Predictor(spec.model, providers=spec.providers, threads=spec.threads,
+                                  tuning=replace(tuning, quick_start=False) if first else tuning)
             seconds.append(time.perf_counter() - start)
     return predictor, seconds[0], seconds[1]
 

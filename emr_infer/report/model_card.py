@@ -87,6 +87,7 @@ def build_card(model: str | os.PathLike, *, synthetic_tree: str | os.PathLike | 
     """
     samples = resolve_samples(real_samples) if real_samples is not None else None
     predictor = Predictor(model, threads=threads)
+    predictor.wait_optimised()  # every pair on the optimised graph: the same card warm or cold
     if synthetic_tree is None:
         with tempfile.TemporaryDirectory(prefix="emr_card_") as folder:
             progress(f"rendering {count} synthetic pairs (seed {seed}, {size_wh[0]}x{size_wh[1]})")

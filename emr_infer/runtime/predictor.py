@@ -277,7 +277,7 @@ class Predictor:
         max_pixels: the largest frame (W x H) :meth:`predict` accepts (:data:`MAX_PIXELS`;
             None: no cap).
         tuning: execution mode, allocators and optimisation level of the session
-            (:mod:`emr_infer.runtime.tuning`; speed only, never the outputs).
+            (:mod:`emr_infer.runtime.tuning`; speed only, the outputs to float rounding).
 
     A Predictor pickles as its model path and options (for worker processes): unpickling opens
     a new session of the same file, and refuses (EmrError) if the file changed since.
@@ -317,6 +317,13 @@ class Predictor:
     def providers(self) -> list[str]:
         """The execution providers the session runs on."""
         return self.session.get_providers()
+
+    def wait_optimised(self) -> bool:
+        """Wait until runs go to the fully optimised graph; whether they do. A cold start
+        (:class:`~emr_infer.runtime.session.WarmingSession`) builds it in the background after
+        the first run; this starts it now if needed. Call it before timing runs."""
+        wait = getattr(self.session, "wait", None)
+        return wait() if wait is not None else True
 
     def run(self, image1: np.ndarray, image2: np.ndarray, intrinsics: Intrinsics, baseline: float
             ) -> dict[str, np.ndarray]:

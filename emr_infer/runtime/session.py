@@ -8,8 +8,13 @@
   CPU provider alone, at the default level ``all``, the graph is saved fully optimised, with
   the CPU-specific layout passes, so it is also keyed by :func:`hardware_tag`; later sessions
   open it with optimisation off (0.30 s against 1.19 s for the compact N = 12 model, outputs
-  bit for bit the same), and the session that saved it is the one returned, so a cold start
-  optimises the graph once. With CUDA, or at level ``extended``, the graph is saved at
+  bit for bit the same). A cold start (no saved graph yet) does not wait for the optimiser:
+  with ``quick_start`` (the default) it gets a :class:`WarmingSession`, which runs the first
+  pairs on the model file opened with optimisation off (about 0.3 s to open, a quarter slower to
+  run) while a background thread optimises and saves the graph, and then runs on the
+  optimised session. Those first pairs' outputs differ from the optimised graph's by float
+  rounding (on the bundled model and a random pair, relative L2 1e-7 to 7e-6 per output).
+  With CUDA, or at level ``extended``, the graph is saved at
   ``ORT_ENABLE_EXTENDED`` (hardware-independent) and opened at the level asked for, so only
   the remaining passes run at start-up. Each saved graph is sealed by a ``.sha256`` file
   beside it (its own hash and its source model's); a graph whose seal is missing or does not
@@ -29,8 +34,9 @@ import json
 import os
 import platform
 import tempfile
+import threading
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -235,12 +241,72 @@ def check_threads(threads: int | None) -> None:
                        f"give 1 to {cores} (or 0 for onnxruntime's default)")
 
 
+class WarmingSession:
+    """A session that starts on an unoptimised graph and moves to the optimised one.
+
+    Runs go to ``quick`` until ``build`` (called on a background thread after the first run
+    has returned, so that it does not slow the first output) has returned its session; every
+    later run goes to that one. A ``build`` that fails or returns None leaves the quick session
+    in use. Anything but :meth:`run` (metadata, inputs, providers) is the current session's.
+    The thread is not a daemon: a process that ends while it runs waits for it, so that the
+    optimised graph is saved for the next start.
+    """
+
+    def __init__(self, quick: ort.InferenceSession,
+                 build: Callable[[], ort.InferenceSession | None]):
+        self._quick, self._build = quick, build
+        self._optimised: ort.InferenceSession | None = None
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def optimised(self) -> bool:
+        """Whether runs now go to the optimised session."""
+        return self._optimised is not None
+
+    def _current(self) -> ort.InferenceSession:
+        optimised = self._optimised
+        return optimised if optimised is not None else self._quick
+
+    def _optimise(self) -> None:
+        try:
+            session = self._build()
+        except Exception:  # the quick session goes on; the next start tries again
+            session = None
+        if session is not None:
+            self._optimised = session
+            self._quick = None  # its memory goes once a run still on it returns
+
+    def start(self) -> None:
+        """Start the background optimisation now (once; later calls do nothing)."""
+        with self._lock:
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._optimise, name="emr-optimise-graph")
+                self._thread.start()
+
+    def wait(self) -> bool:
+        """Start the optimisation if it has not started, wait for it; whether it succeeded."""
+        self.start()
+        assert self._thread is not None
+        self._thread.join()
+        return self.optimised
+
+    def run(self, output_names, input_feed, run_options=None):
+        outputs = self._current().run(output_names, input_feed, run_options)
+        self.start()
+        return outputs
+
+    def __getattr__(self, name: str):
+        return getattr(self._current(), name)
+
+
 def open_session(path: Path, sha256: str, providers: list[str], threads: int | None,
-                 tuning: SessionTuning = DEFAULT_TUNING) -> ort.InferenceSession:
+                 tuning: SessionTuning = DEFAULT_TUNING) -> ort.InferenceSession | WarmingSession:
     """An onnxruntime session for ``path``, through the saved optimised graph when possible
     (optimisation level ``extended`` or ``all``, CPU and CUDA providers; below that level, or
     with a provider that compiles its own nodes, the original file is opened at the level
-    asked for). See the module docstring for the two kinds of saved graph.
+    asked for). See the module docstring for the two kinds of saved graph, and for the
+    :class:`WarmingSession` a cold start gets with ``tuning.quick_start``.
 
     Raises:
         EmrError: onnxruntime cannot load the file, or ``threads`` is out of range
@@ -257,6 +323,11 @@ def open_session(path: Path, sha256: str, providers: list[str], threads: int | N
             return ort.InferenceSession(str(path), _session_options(threads, level, tuning), providers=providers)
         if cached.is_file() and not _sealed(cached, sha256):
             cached.unlink(missing_ok=True)  # not ours, stale or damaged: rebuild it
+        if not cached.is_file() and full and tuning.quick_start:
+            quick = ort.InferenceSession(str(path), _session_options(threads, _LEVELS["disabled"], tuning),
+                                         providers=providers)
+            return WarmingSession(quick, functools.partial(
+                _save_optimised, path, cached, _session_options(threads, level, tuning), providers, sha256))
         if not cached.is_file():
             save_level = level if full else ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
             session = _save_optimised(path, cached, _session_options(threads, save_level, tuning),

@@ -1,15 +1,19 @@
 """onnxruntime session settings beyond the thread count, as one value that can be compared.
 
 ``SessionTuning`` names the knobs that change the speed of a session of the same graph and
-never its outputs: the execution mode (nodes one at a time, or independent branches in
-parallel on ``inter_op_threads``), the memory-pattern planner and the CPU arena allocator,
-and the graph optimisation level. ``emr bench --session`` measures several side by side;
+not its outputs beyond float rounding: the execution mode (nodes one at a time, or
+independent branches in parallel on ``inter_op_threads``), the memory-pattern planner and the
+CPU arena allocator, the graph optimisation level, and whether a cold start runs its first
+pairs on the unoptimised graph while the optimised one is built (``quick_start``,
+:class:`~emr_infer.runtime.session.WarmingSession`). The optimisation level and the quick
+start change the outputs by float rounding (the others not at all). ``emr bench --session``
+measures several side by side;
 :data:`DEFAULT_TUNING` is what the Predictor uses unless told otherwise.
 
 Text form (the ``--session`` option): comma-separated ``key=value`` pairs, e.g.
 ``mode=parallel,inter_op=2,mem_pattern=0``; keys: ``mode`` (sequential | parallel),
 ``inter_op`` (threads, 0 = onnxruntime's default), ``mem_pattern`` and ``arena`` (0 | 1),
-``opt`` (disabled | basic | extended | all).
+``opt`` (disabled | basic | extended | all), ``quick_start`` (0 | 1).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ class SessionTuning:
     mem_pattern: bool = True
     arena: bool = True
     opt: str = "all"
+    quick_start: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

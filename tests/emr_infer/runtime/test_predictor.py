@@ -174,6 +174,7 @@ def test_optimised_graph_is_saved_once_and_a_damaged_one_rebuilt(tmp_path, monke
     monkeypatch.setenv("EMR_CACHE_DIR", str(tmp_path / "cache"))
     path = build_fixture_model(tmp_path / "m.onnx")
     first = Predictor(path, threads=1)
+    assert first.wait_optimised()
     [saved] = (cache_dir() / "optimized").glob("*.onnx")
     assert saved.name.startswith(first.info.sha256[:32])
     stamp = saved.stat().st_mtime_ns
@@ -184,6 +185,7 @@ def test_optimised_graph_is_saved_once_and_a_damaged_one_rebuilt(tmp_path, monke
     assert again.info.sha256 == first.info.sha256
     image = np.zeros((96, 320, 3), np.uint8)
     assert again.predict(image, image, default_intrinsics(320, 96)).depth1.shape == (96, 320)
+    assert again.wait_optimised() and saved.read_bytes() != b"damaged"
 
 
 def test_the_cpu_graph_is_saved_fully_optimised_for_this_cpu_and_runs_the_same(tmp_path, monkeypatch):
@@ -196,7 +198,8 @@ def test_the_cpu_graph_is_saved_fully_optimised_for_this_cpu_and_runs_the_same(t
     path = build_fixture_model(tmp_path / "m.onnx")
     image = np.zeros((96, 320, 3), np.uint8)
     image[30:60, 100:200] = 200
-    cold = Predictor(path, threads=1)  # the session that saved the graph
+    cold = Predictor(path, threads=1)
+    assert cold.wait_optimised()  # now on the session that saved the graph
     [saved] = (cache_dir() / "optimized").glob("*.onnx")
     assert saved.name.endswith(f"-cpu-all-{session.hardware_tag()}.onnx")
     warm = Predictor(path, threads=1)  # opened from the saved graph, optimisation off
@@ -208,10 +211,70 @@ def test_the_cpu_graph_is_saved_fully_optimised_for_this_cpu_and_runs_the_same(t
     assert np.array_equal(results[0].depth1, results[1].depth1)  # the same graph, bit for bit
     here = session.hardware_tag()
     monkeypatch.setattr(session, "hardware_tag", lambda: "0123456789ab")
-    Predictor(path, threads=1)
+    Predictor(path, threads=1, tuning=SessionTuning(quick_start=False))
     Predictor(path, threads=1, tuning=SessionTuning(opt="extended"))
     kinds = sorted(f.name.split("-cpu-")[1] for f in (cache_dir() / "optimized").glob("*.onnx"))
     assert kinds == sorted([f"all-{here}.onnx", "all-0123456789ab.onnx", "extended.onnx"])
+
+
+def test_a_cold_start_runs_on_the_plain_graph_until_the_optimised_one_is_saved(tmp_path, monkeypatch):
+    """No saved graph: the Predictor opens at once on the model file (optimisation off), starts
+    optimising only after the first run, and then runs on the optimised session; the outputs
+    agree to float rounding. Without the quick start the graph is saved before it returns."""
+    pytest.importorskip("onnx")
+    from emr_infer.runtime.session import WarmingSession
+
+    monkeypatch.setenv("EMR_CACHE_DIR", str(tmp_path / "cache"))
+    path = build_fixture_model(tmp_path / "m.onnx")
+    image = np.random.default_rng(1).integers(0, 256, (96, 320, 3), dtype=np.uint8)
+    K = default_intrinsics(320, 96)
+    cold = Predictor(path, threads=1)
+    assert isinstance(cold.session, WarmingSession) and not cold.session.optimised
+    assert cold.providers == [CPU] and not (cache_dir() / "optimized").exists()
+    first = cold.predict(image, image, K)
+    assert cold.wait_optimised() and cold.session.optimised
+    [saved] = (cache_dir() / "optimized").glob("*.onnx")
+    assert saved.with_suffix(".sha256").is_file()
+    later = cold.predict(image, image, K)
+    for name in ("depth1", "flow", "rigidity", "ego_motion"):
+        np.testing.assert_allclose(getattr(later, name), getattr(first, name), rtol=1e-5, atol=1e-6)
+    assert not isinstance(Predictor(path, threads=1).session, WarmingSession)  # warm: the saved graph
+    saved.unlink()
+    plain = Predictor(path, threads=1, tuning=SessionTuning(quick_start=False))
+    assert not isinstance(plain.session, WarmingSession) and saved.is_file() and plain.wait_optimised()
+
+
+def test_a_failed_optimisation_leaves_the_plain_graph_running(tmp_path, monkeypatch):
+    pytest.importorskip("onnx")
+    from emr_infer.runtime import session
+
+    monkeypatch.setenv("EMR_CACHE_DIR", str(tmp_path / "cache"))
+    path = build_fixture_model(tmp_path / "m.onnx")
+    monkeypatch.setattr(session, "_save_optimised", lambda *args: None)  # e.g. a read-only cache
+    predictor = Predictor(path, threads=1)
+    image = np.zeros((96, 320, 3), np.uint8)
+    before = predictor.predict(image, image, default_intrinsics(320, 96))
+    assert not predictor.wait_optimised() and not predictor.session.optimised
+    after = predictor.predict(image, image, default_intrinsics(320, 96))
+    np.testing.assert_array_equal(after.depth1, before.depth1)
+
+
+def test_a_process_that_ends_after_one_pair_still_saves_the_optimised_graph(tmp_path):
+    pytest.importorskip("onnx")
+    import os
+    import subprocess
+    import sys
+
+    path = build_fixture_model(tmp_path / "m.onnx")
+    script = ("import numpy as np\n"
+              "from emr_infer.runtime.predictor import Predictor, default_intrinsics\n"
+              f"p = Predictor({str(path)!r}, threads=1)\n"
+              "image = np.zeros((96, 320, 3), np.uint8)\n"
+              "p.predict(image, image, default_intrinsics(320, 96))\n")
+    env = {**os.environ, "EMR_CACHE_DIR": str(tmp_path / "cache")}
+    subprocess.run([sys.executable, "-c", script], env=env, check=True, timeout=120)
+    [saved] = (tmp_path / "cache" / "optimized").glob("*.onnx")
+    assert saved.with_suffix(".sha256").is_file()
 
 
 def test_the_hardware_tag_is_stable_and_short():
@@ -240,14 +303,14 @@ def test_a_graph_planted_in_the_cache_is_not_used(tmp_path, monkeypatch):
     pytest.importorskip("onnx")
     monkeypatch.setenv("EMR_CACHE_DIR", str(tmp_path / "cache"))
     path = build_fixture_model(tmp_path / "m.onnx")
-    Predictor(path, threads=1)
+    Predictor(path, threads=1).wait_optimised()
     [saved] = (cache_dir() / "optimized").glob("*.onnx")
     planted = build_fixture_model(tmp_path / "other.onnx", metadata={"emr.training": "planted"}).read_bytes()
     saved.write_bytes(planted)
-    Predictor(path, threads=1)
+    Predictor(path, threads=1).wait_optimised()
     assert saved.read_bytes() != planted  # rebuilt from the model itself
     saved.with_suffix(".sha256").unlink()  # a graph without its record is not trusted either
-    Predictor(path, threads=1)
+    Predictor(path, threads=1).wait_optimised()
     assert saved.with_suffix(".sha256").is_file()
 
 

@@ -15,6 +15,7 @@ from emr_infer.runtime.tuning import SessionTuning, parse_tuning
     ("mode=parallel,inter_op=2", SessionTuning(mode="parallel", inter_op=2)),
     (" mem_pattern = 0 , arena=0", SessionTuning(mem_pattern=False, arena=False)),
     ("opt=basic", SessionTuning(opt="basic")),
+    ("quick_start=0", SessionTuning(quick_start=False)),
 ])
 def test_parse_and_print_round_trip(text, tuning):
     assert parse_tuning(text) == tuning
