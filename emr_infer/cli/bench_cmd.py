@@ -89,7 +89,8 @@ def folder_table(rows) -> Table:
 @click.option("--session", "sessions", multiple=True,
               help="onnxruntime session settings, one row each (repeat to compare): key=value pairs of mode "
                    "(sequential|parallel), inter_op, mem_pattern (0|1), arena (0|1), opt "
-                   "(disabled|basic|extended|all); default: the Predictor's.")
+                   "(disabled|basic|extended|all), quick_start (0|1: a cold cache's first runs on the "
+                   "unoptimised graph; the cold start-up is timed without it); default: the Predictor's.")
 @click.option("--folder", type=click.Path(exists=True, path_type=Path),
               help="Also run emr infer end to end on this folder of frames (or pair list), once per --prefetch.")
 @click.option("--pairs", type=click.IntRange(min=1), default=10, show_default=True,
