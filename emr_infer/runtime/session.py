@@ -265,8 +265,11 @@ class WarmingSession:
         return self._optimised is not None
 
     def _current(self) -> ort.InferenceSession:
+        # quick first: _optimise sets _optimised before it drops _quick, so one of the two
+        # reads holds a session even when the switch happens between them
+        quick = self._quick
         optimised = self._optimised
-        return optimised if optimised is not None else self._quick
+        return optimised if optimised is not None else quick
 
     def _optimise(self) -> None:
         try:
