@@ -36,7 +36,7 @@ SIZE = (400, 120)
 KITTI_RIG = 1.65
 
 
-def median_heights(model, images: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+def frame_heights(model, images: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """Per frame, the camera height the depth network's depth gives (the term's estimator)."""
     with torch.no_grad():
         disparity = model.depth_net(images).final.disparity
@@ -61,7 +61,7 @@ def odometry_heights(model) -> None:
     k = read_odometry_calib(ODOMETRY_01 / "calib.txt").P[0]
     sx, sy = SIZE[0] / width, SIZE[1] / height
     K = torch.tensor([[k[0, 0] * sx, k[1, 1] * sy, k[0, 2] * sx, k[1, 2] * sy]] * len(paths))
-    report("odometry_01 (grey, 1/5)", median_heights(model, images, K), KITTI_RIG)
+    report("odometry_01 (grey, 1/5)", frame_heights(model, images, K), KITTI_RIG)
 
 
 def main() -> None:
@@ -80,7 +80,7 @@ def main() -> None:
         paths = sorted((args.real / folder).glob("*.png"))[::args.every]
         images = torch.stack([torch.from_numpy(read_rgb(p)).permute(2, 0, 1) for p in paths])
         K = torch.tensor([[float(v) for v in camera.split(",")]] * len(paths))
-        report(folder, median_heights(model, images, K), rig)
+        report(folder, frame_heights(model, images, K), rig)
     if args.odometry:
         odometry_heights(model)
 
