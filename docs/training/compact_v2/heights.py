@@ -58,9 +58,8 @@ def odometry_heights(model) -> None:
     height, width = frames[0].shape[:2]
     images = torch.stack([torch.from_numpy(resize_image(f, SIZE).astype("float32") / 255.0)
                           .permute(2, 0, 1) for f in frames])
-    k = read_odometry_calib(ODOMETRY_01 / "calib.txt").P[0]
-    sx, sy = SIZE[0] / width, SIZE[1] / height
-    K = torch.tensor([[k[0, 0] * sx, k[1, 1] * sy, k[0, 2] * sx, k[1, 2] * sy]] * len(paths))
+    camera = read_odometry_calib(ODOMETRY_01 / "calib.txt").intrinsics(0).resize((width, height), SIZE)
+    K = torch.tensor(camera.as_array(), dtype=torch.float32).expand(len(paths), 4)
     report("odometry_01 (grey, 1/5)", frame_heights(model, images, K), KITTI_RIG)
 
 
