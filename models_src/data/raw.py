@@ -9,8 +9,9 @@ intrinsics, baseline, ``has_stereo``), so they can be concatenated in one loader
   ``calib_cam_to_cam.txt`` (K from ``P_rect_02``, baseline from ``P_rect_02``/``P_rect_03``).
   The synthetic raw layout written by ``emr synth raw`` reads through the same code.
 - :class:`MonocularFolderDataset` reads consecutive frames of one folder (natural order, as
-  ``emr infer`` does) with intrinsics given by the caller; it has no right view, so
-  ``has_stereo`` is False and the stereo loss skips these samples.
+  ``emr infer`` does), or frames a random gap apart (``max_gap``), with intrinsics given by the
+  caller; it has no right view, so ``has_stereo`` is False and the stereo loss skips these
+  samples.
 
 With ``exact=True`` a :class:`KittiRawDataset` of an ``emr synth raw --exact`` tree also yields
 the exact ground truth of each pair as training targets (:mod:`models_src.data.exact_gt`).
@@ -35,6 +36,7 @@ import os
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
 from torch.utils.data import Dataset
 
 from emr_infer.conventions import KITTI_BASELINE
@@ -45,6 +47,10 @@ from emr_infer.kitti.datasets import KittiRaw, RawFrame, StereoPair, read_split_
 from models_src.data.augment import AugmentConfig, sample_params
 from models_src.data.exact_gt import EXACT_FLAG, augment_targets, exact_path, read_targets
 from models_src.data.sample import build_sample, pack_targets, read_rgb, sample_rng
+
+#: The last word of the seed of a monocular sample's gap draw (beside the augmentation's
+#: ``sample_rng(seed, epoch, index)``, which it leaves alone).
+GAP_STREAM = 1
 
 
 def all_frames(raw: KittiRaw) -> list[RawFrame]:
@@ -179,7 +185,10 @@ class KittiRawDataset(_AugmentedDataset):
 
 
 class MonocularFolderDataset(_AugmentedDataset):
-    """Consecutive frame pairs (k, k+1) of one folder of images, no right view.
+    """Frame pairs (k, k+g) of one folder of images, no right view: consecutive frames (g = 1),
+    or with ``max_gap`` G > 1 a gap g drawn uniformly from 1..G for each sample and epoch (so
+    that a slow or high-rate sequence also shows the network the larger motions of a fast
+    drive), cut to the folder's last frame.
 
     Args:
         folder: a folder of frames (natural order, e.g. ``real_sequences/.../image_02``).
@@ -189,9 +198,11 @@ class MonocularFolderDataset(_AugmentedDataset):
         with_targets: yield zero target keys (``has_gt`` False) for a supervised run's loader.
         camera_height: the camera's height above the road in metres, 0 = unknown (for the
             camera-height term).
+        max_gap: the largest frame gap g of a pair (1: consecutive frames only).
 
     Raises:
         EmrError: the folder is missing or holds fewer than two frames.
+        ValueError: ``max_gap`` below 1.
     """
 
     def __init__(
@@ -203,8 +214,11 @@ class MonocularFolderDataset(_AugmentedDataset):
         baseline: float = KITTI_BASELINE,
         with_targets: bool = False,
         camera_height: float = 0.0,
+        max_gap: int = 1,
     ):
         super().__init__(augment, seed, with_targets)
+        if max_gap < 1:
+            raise ValueError(f"max_gap must be at least 1, got {max_gap}")
         folder = Path(folder)
         if not folder.is_dir():
             raise EmrError(f"frame folder not found: {folder}")
@@ -213,12 +227,24 @@ class MonocularFolderDataset(_AugmentedDataset):
         self.intrinsics = intrinsics
         self.baseline = baseline
         self.camera_height = float(camera_height)
+        self.max_gap = int(max_gap)
 
     def __len__(self) -> int:
         return len(self.frames)
 
+    def gap(self, index: int) -> int:
+        """The frame gap of sample ``index`` this epoch (1 when ``max_gap`` is 1): drawn from
+        its own generator, so the augmentation draws are those of consecutive pairs."""
+        if self.max_gap == 1:
+            return 1
+        rng = np.random.default_rng([self.seed, self.epoch, index, GAP_STREAM])
+        return min(int(rng.integers(1, self.max_gap + 1)), len(self.frames) - index)
+
     def __getitem__(self, index: int) -> dict[str, object]:
         first, second, key = self.frames[index]
+        gap = self.gap(index)
+        if gap > 1:
+            second, key = self.frames[index + gap - 1][1], f"{key}+{gap}"
         views = {"left1": read_rgb(first), "left2": read_rgb(second), "right1": None, "right2": None}
         return self._no_targets(build_sample(views, self.intrinsics, self.baseline, self._params(index),
                                              self.augment, key, self.camera_height))

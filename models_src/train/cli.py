@@ -164,6 +164,7 @@ def build_config(options: dict[str, Any]):
         real_frames=tuple(options["real_frames"]), val_root=options["val_data"],
         real_intrinsics=(intrinsics[0] if len(intrinsics) == 1 else tuple(intrinsics)) or None,
         real_camera_heights=tuple(options["real_camera_height"]),
+        real_max_gaps=tuple(options["real_max_gap"]),
         dense_targets=options["dense_targets"], grey_p=options["grey_p"] or 0.0,
         saturation=_saturation(options["saturation"]))
     if options["workers"] is not None:
@@ -222,6 +223,9 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
 @click.option("--real-camera-height", multiple=True, type=click.FloatRange(min=0),
               help="Metres of the camera above the road, once per --real-frames folder in order "
                    "(0 = unknown), for the camera-height scale term (--loss l_h=W).")
+@click.option("--real-max-gap", multiple=True, type=click.IntRange(min=1),
+              help="Pairs of --real-frames are frames k, k+g with g drawn from 1..G (default 1: "
+                   "consecutive): once for all, or once per --real-frames folder in order.")
 @click.option("--val-data", type=click.Path(), help="KITTI Scene Flow 2015 style root validated every epoch.")
 @click.option("--resize", help="WxH the frames are resized to (paper 800x240, compact 400x120).")
 @click.option("--crop", help="WxH crop the network sees, multiples of 8 (paper 640x192, compact 320x96).")

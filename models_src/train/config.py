@@ -72,6 +72,9 @@ class DataConfig:
         real_camera_heights: the camera's height above the road in metres for each
             ``real_frames`` folder, in order (0 = unknown), for the camera-height term
             ``loss.l_h``; empty = unknown for all.
+        real_max_gaps: the largest frame gap of a ``real_frames`` pair (pairs k, k+g with g
+            drawn from 1..G, :class:`models_src.data.raw.MonocularFolderDataset`): one for
+            every folder, or one per folder in order; empty = consecutive frames only.
         dense_targets: supervised samples keep their targets in every stage, augmented as in
             stage 0 (no time swap; a flip mirrors them monocularly), instead of losing them to
             every flip or time swap in stages 1-2.
@@ -94,6 +97,7 @@ class DataConfig:
     exact_gt: bool = False
     real_ratio: float | None = None
     real_camera_heights: tuple[float, ...] = ()
+    real_max_gaps: tuple[int, ...] = ()
     dense_targets: bool = False
     grey_p: float = 0.0
     saturation: tuple[float, float] | None = None
@@ -127,7 +131,21 @@ class DataConfig:
             if any(not h >= 0 for h in self.real_camera_heights):
                 raise ValueError(f"camera heights must be >= 0 metres (0 = unknown); got "
                                  f"{self.real_camera_heights}")
+        if self.real_max_gaps:
+            if len(self.real_max_gaps) not in (1, len(self.real_frames)):
+                raise ValueError(f"real_max_gaps needs one gap, or one per real frame folder "
+                                 f"({len(self.real_frames)}); got {self.real_max_gaps}")
+            if any(g < 1 for g in self.real_max_gaps):
+                raise ValueError(f"frame gaps must be at least 1; got {self.real_max_gaps}")
 
+
+    def folder_max_gaps(self) -> tuple[int, ...]:
+        """The largest frame gap of each ``real_frames`` folder, in order."""
+        if not self.real_max_gaps:
+            return (1,) * len(self.real_frames)
+        if len(self.real_max_gaps) == 1:
+            return tuple(self.real_max_gaps) * len(self.real_frames)
+        return tuple(self.real_max_gaps)
 
     def folder_intrinsics(self) -> tuple[tuple[float, ...], ...]:
         """(fx, fy, cx, cy) of each ``real_frames`` folder, in order."""

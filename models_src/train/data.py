@@ -58,9 +58,11 @@ def build_dataset(cfg: DataConfig, seed: int) -> Dataset:
         parts.append(KittiRawDataset(cfg.raw_root, frames, augment, seed, cfg.skip_missing,
                                      exact=cfg.exact_gt))
     heights = cfg.real_camera_heights or (0.0,) * len(cfg.real_frames)
-    for folder, intrinsics, height in zip(cfg.real_frames, cfg.folder_intrinsics(), heights):
+    for folder, intrinsics, height, gap in zip(cfg.real_frames, cfg.folder_intrinsics(), heights,
+                                               cfg.folder_max_gaps()):
         parts.append(MonocularFolderDataset(folder, Intrinsics(*intrinsics), augment, seed,
-                                            with_targets=cfg.exact_gt, camera_height=height))
+                                            with_targets=cfg.exact_gt, camera_height=height,
+                                            max_gap=gap))
     if not parts:
         raise EmrError("no training data: give a raw root (--data) or --real-frames")
     return parts[0] if len(parts) == 1 else ConcatDataset(parts)
@@ -97,6 +99,7 @@ def describe(dataset: Dataset, cfg: DataConfig) -> dict[str, Any]:
         "raw_root": cfg.raw_root, "split": cfg.split, "real_frames": list(cfg.real_frames),
         "exact_gt": cfg.exact_gt, "real_ratio": cfg.real_ratio,
         "real_camera_heights": list(cfg.real_camera_heights), "dense_targets": cfg.dense_targets,
+        "real_max_gaps": list(cfg.folder_max_gaps()),
         "samples": len(dataset), "samples_per_part": [len(p) for p in parts],
         "skipped_frames": sum(getattr(p, "skipped", 0) for p in parts),
         "resize_wh": list(cfg.resize_wh), "crop_wh": list(cfg.crop_wh), "grey_p": cfg.grey_p,

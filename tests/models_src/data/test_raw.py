@@ -135,3 +135,51 @@ def test_a_folder_s_camera_height_rides_with_every_sample(raw_root, mono_folder)
     mixed = ConcatDataset([KittiRawDataset(raw_root, [RawFrame(DRIVE, 0)], CFG), mono])
     batch = next(iter(DataLoader(mixed, batch_size=3)))
     assert batch["camera_height"].tolist() == pytest.approx([0.0, 1.65, 1.65])
+
+
+@pytest.fixture
+def long_folder(tmp_path):
+    """Six frames, each of its own brightness, so that a pair's second frame tells its gap."""
+    folder = tmp_path / "long"
+    for index in range(6):
+        _write_frame(folder, index, (200, 200, 200), 1.0 - 0.1 * index)
+    return folder
+
+
+def test_frame_gaps_are_drawn_from_one_to_max_gap_and_cut_to_the_last_frame(long_folder):
+    plain = AugmentConfig(resize_wh=(40, 16), crop_wh=(32, 12), train=False)
+    consecutive = MonocularFolderDataset(long_folder, Intrinsics(FX, FX, CX, CY), plain)
+    gapped = MonocularFolderDataset(long_folder, Intrinsics(FX, FX, CX, CY), plain, max_gap=3)
+    assert len(gapped) == len(consecutive) == 5
+    seen = set()
+    for epoch in range(12):
+        gapped.set_epoch(epoch)
+        for index in range(5):
+            gap = gapped.gap(index)
+            assert 1 <= gap <= min(3, 5 - index)  # frame index + gap exists (frames 0-5)
+            seen.add(gap)
+            sample = gapped[index]
+            # the second frame is frame index + gap: consecutive's pair (index + gap - 1, index + gap)
+            expected = consecutive[index + gap - 1]["left2"]
+            torch.testing.assert_close(sample["left2"], expected)
+            torch.testing.assert_close(sample["left1"], consecutive[index]["left1"])
+            assert sample["key"] == consecutive[index]["key"] + ("" if gap == 1 else f"+{gap}")
+    assert seen == {1, 2, 3}
+    assert gapped.gap(4) == 1  # the last pair has no frame beyond it
+
+
+def test_a_gap_draw_leaves_the_augmentation_draws_alone(long_folder):
+    consecutive = MonocularFolderDataset(long_folder, Intrinsics(FX, FX, CX, CY), CFG, seed=3)
+    gapped = MonocularFolderDataset(long_folder, Intrinsics(FX, FX, CX, CY), CFG, seed=3, max_gap=4)
+    for epoch in range(4):
+        consecutive.set_epoch(epoch)
+        gapped.set_epoch(epoch)
+        for index in range(5):
+            a, b = consecutive[index], gapped[index]
+            assert a["offset"].tolist() == b["offset"].tolist()
+            assert bool(a["flipped"]) == bool(b["flipped"]) and bool(a["time_swapped"]) == bool(b["time_swapped"])
+
+
+def test_a_max_gap_below_one_is_refused(long_folder):
+    with pytest.raises(ValueError, match="max_gap"):
+        MonocularFolderDataset(long_folder, Intrinsics(FX, FX, CX, CY), CFG, max_gap=0)

@@ -178,6 +178,19 @@ def test_camera_heights_and_dense_targets_reach_the_data_config(raw_root):
                               "--real-intrinsics", "1,1,1,1", "--real-camera-height", "1.65"))
 
 
+def test_real_frame_gaps_reach_the_datasets(raw_root):
+    from models_src.train.data import build_dataset
+
+    left = str(raw_root / "2011_09_26" / "2011_09_26_drive_0001_sync" / "image_02" / "data")
+    config = build_config(_options("--real-frames", left, "--real-frames", left,
+                                   "--real-intrinsics", "100,100,50,40",
+                                   "--real-max-gap", "3", "--real-max-gap", "1"))
+    assert config.data.real_max_gaps == (3, 1)
+    parts = build_dataset(config.data, seed=0).datasets
+    assert [part.max_gap for part in parts] == [3, 1]
+    assert build_config(_options("--real-frames", left, "--real-intrinsics", "1,1,1,1")).data.folder_max_gaps() == (1,)
+
+
 def test_saturation_reaches_the_data_config_and_the_augmentation(raw_root):
     config = build_config(_options("--data", str(raw_root), "--saturation", "0,1.5"))
     assert config.data.saturation == (0.0, 1.5)

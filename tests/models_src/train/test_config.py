@@ -82,6 +82,19 @@ def test_camera_heights_are_one_per_folder_and_not_negative():
                        real_camera_heights=heights)
 
 
+def test_frame_gaps_are_one_for_all_folders_or_one_per_folder():
+    folders = {"real_frames": ("/a", "/b", "/c"), "real_intrinsics": (1.0, 2.0, 3.0, 4.0)}
+    assert DataConfig(**folders).folder_max_gaps() == (1, 1, 1)
+    assert DataConfig(**folders, real_max_gaps=(3,)).folder_max_gaps() == (3, 3, 3)
+    data = DataConfig(**folders, real_max_gaps=(3, 1, 6))
+    assert data.folder_max_gaps() == (3, 1, 6)
+    config = dataclasses.replace(TrainConfig(), data=data)
+    assert from_dict(json.loads(json.dumps(to_dict(config)))) == config
+    for gaps, message in (((3, 1), "one per real frame folder"), ((0,), "at least 1")):
+        with pytest.raises(ValueError, match=message):
+            DataConfig(**folders, real_max_gaps=gaps)
+
+
 def test_stage_0_epochs_do_not_shift_a_run_without_stage_0():
     schedule = ScheduleConfig(stages=(1, 2), stage0_epochs=7)
     assert stage_plan(schedule) == [(1, 0, 20), (2, 20, 30)]
