@@ -55,13 +55,14 @@ def decode_disp(png: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return (values.astype(np.float32) / _DISP_SCALE), values > 0
 
 
-def encode_flow(flow: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+def encode_flow(flow: np.ndarray, valid: np.ndarray | None = None, bgr: bool = False) -> np.ndarray:
     """Encode optical flow as the devkit's uint16 values, in stored PNG order R, G, B.
 
     Args:
         flow: (H, W, 2) flow (u, v) in pixels.
         valid: (H, W) bool; default: both components finite. Non-finite vectors are
             always written invalid.
+        bgr: the channels in OpenCV's order B, G, R instead (what ``cv2.imencode`` takes).
 
     Returns:
         (H, W, 3) uint16 (R, G, B) = (u*64 + 32768, v*64 + 32768, 1) clamped to [0, 65535]
@@ -70,12 +71,22 @@ def encode_flow(flow: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray
     f = np.asarray(flow, dtype=np.float32)
     if f.ndim != 3 or f.shape[2] != 2:
         raise ValueError(f"flow must be (H, W, 2), got shape {f.shape}")
-    finite = np.isfinite(f).all(axis=2)
-    ok = finite if valid is None else np.asarray(valid, bool) & finite
-    scaled = np.clip(np.where(ok[..., None], f, 0) * _FLOW_SCALE + _FLOW_OFFSET, 0.0, 65535.0)
-    out = np.zeros(f.shape[:2] + (3,), np.uint16)
-    out[..., :2] = np.where(ok[..., None], scaled.astype(np.uint16), np.uint16(0))
-    out[..., 2] = ok
+    ok = np.isfinite(f).all(axis=2)
+    if valid is not None:
+        ok &= np.asarray(valid, bool)
+    scaled = f * _FLOW_SCALE
+    scaled += _FLOW_OFFSET
+    np.clip(scaled, 0.0, 65535.0, out=scaled)
+    invalid = None if ok.all() else ~ok
+    if invalid is not None:
+        scaled[invalid] = 0.0  # no NaN reaches the cast below
+    out = np.empty(f.shape[:2] + (3,), np.uint16)
+    u, v, flag = (2, 1, 0) if bgr else (0, 1, 2)
+    out[..., u] = scaled[..., 0]  # the cast truncates, as astype does
+    out[..., v] = scaled[..., 1]
+    out[..., flag] = ok
+    if invalid is not None:
+        out[invalid] = 0
     return out
 
 
@@ -148,7 +159,7 @@ def read_flow_png(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
 
 def write_flow_png(path: str | os.PathLike, flow: np.ndarray, valid: np.ndarray | None = None) -> Path:
     """Write a KITTI flow PNG atomically (encoding: :func:`encode_flow`; OpenCV gets B, G, R)."""
-    return _write_png(path, np.ascontiguousarray(encode_flow(flow, valid)[..., ::-1]))
+    return _write_png(path, encode_flow(flow, valid, bgr=True))
 
 
 def png_size(path: str | os.PathLike) -> tuple[int, int]:

@@ -156,6 +156,8 @@ def _session_options(threads: int | None, level: ort.GraphOptimizationLevel,
     options.enable_cpu_mem_arena = tuning.arena
     options.graph_optimization_level = level
     options.log_severity_level = 3
+    for pool in ("intra_op", "inter_op"):
+        options.add_session_config_entry(f"session.{pool}.allow_spinning", "1" if tuning.spin else "0")
     return options
 
 

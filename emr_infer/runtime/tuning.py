@@ -3,7 +3,10 @@
 ``SessionTuning`` names the knobs that change the speed of a session of the same graph and
 not its outputs beyond float rounding: the execution mode (nodes one at a time, or
 independent branches in parallel on ``inter_op_threads``), the memory-pattern planner and the
-CPU arena allocator, the graph optimisation level, and whether a cold start runs its first
+CPU arena allocator, the graph optimisation level, whether idle worker threads spin-wait for
+their next task (onnxruntime's default: fast hand-over, but a spinning thread holds its core
+while other work of the process, a batch run's decoding and writing, waits for one), and
+whether a cold start runs its first
 pairs on the unoptimised graph while the optimised one is built (``quick_start``,
 :class:`~emr_infer.runtime.session.WarmingSession`). The optimisation level and the quick
 start change the outputs by float rounding (the others not at all). ``emr bench --session``
@@ -13,7 +16,7 @@ measures several side by side;
 Text form (the ``--session`` option): comma-separated ``key=value`` pairs, e.g.
 ``mode=parallel,inter_op=2,mem_pattern=0``; keys: ``mode`` (sequential | parallel),
 ``inter_op`` (threads, 0 = onnxruntime's default), ``mem_pattern`` and ``arena`` (0 | 1),
-``opt`` (disabled | basic | extended | all), ``quick_start`` (0 | 1).
+``opt`` (disabled | basic | extended | all), ``spin`` (0 | 1), ``quick_start`` (0 | 1).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ class SessionTuning:
     mem_pattern: bool = True
     arena: bool = True
     opt: str = "all"
+    spin: bool = True
     quick_start: bool = True
 
     def __post_init__(self) -> None:

@@ -80,6 +80,22 @@ def test_encode_flow_devkit_rules(flow, stored):
     assert tuple(png.encode_flow(np.array([[flow]]))[0, 0]) == stored
 
 
+def test_encode_flow_matches_the_devkit_formula_on_a_random_field_in_both_channel_orders():
+    rng = np.random.default_rng(0)
+    flow = rng.normal(0, 200, (37, 53, 2)).astype(np.float32)
+    flow[3, 4, 0], flow[5, 6, 1], flow[7, 8] = np.nan, np.inf, -np.inf
+    valid = rng.random((37, 53)) > 0.2
+    ok = valid & np.isfinite(flow).all(axis=2)
+    expected = np.zeros((37, 53, 3), np.uint16)
+    scaled = np.clip(np.where(ok[..., None], flow, 0) * np.float32(64) + np.float32(32768), 0, 65535)
+    expected[..., :2] = np.where(ok[..., None], np.trunc(scaled), 0).astype(np.uint16)
+    expected[..., 2] = ok
+    np.testing.assert_array_equal(png.encode_flow(flow, valid), expected)
+    np.testing.assert_array_equal(png.encode_flow(flow, valid, bgr=True), expected[..., ::-1])
+    finite_only = png.encode_flow(flow)
+    np.testing.assert_array_equal(finite_only[..., 2], np.isfinite(flow).all(axis=2))
+
+
 def test_encode_flow_invalid_mask_writes_zeros():
     assert tuple(png.encode_flow(np.array([[(10.0, -1.0)]]), np.array([[False]]))[0, 0]) == (0, 0, 0)
 

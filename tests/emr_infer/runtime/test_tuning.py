@@ -16,6 +16,7 @@ from emr_infer.runtime.tuning import SessionTuning, parse_tuning
     (" mem_pattern = 0 , arena=0", SessionTuning(mem_pattern=False, arena=False)),
     ("opt=basic", SessionTuning(opt="basic")),
     ("quick_start=0", SessionTuning(quick_start=False)),
+    ("spin=0", SessionTuning(spin=False)),
 ])
 def test_parse_and_print_round_trip(text, tuning):
     assert parse_tuning(text) == tuning
@@ -42,7 +43,8 @@ def test_bad_text_is_one_clear_error(text, fragment):
 
 
 @pytest.mark.parametrize("tuning", [SessionTuning(mode="parallel", inter_op=2), SessionTuning(mem_pattern=False,
-                                    arena=False), SessionTuning(opt="basic"), SessionTuning(opt="extended")])
+                                    arena=False), SessionTuning(opt="basic"), SessionTuning(opt="extended"),
+                                    SessionTuning(spin=False)])
 def test_a_tuned_session_gives_the_same_outputs(fixture_model, tmp_path, monkeypatch, tuning):
     monkeypatch.setenv("EMR_CACHE_DIR", str(tmp_path))
     image = np.random.default_rng(0).integers(0, 256, (80, 200, 3), dtype=np.uint8)
@@ -53,6 +55,9 @@ def test_a_tuned_session_gives_the_same_outputs(fixture_model, tmp_path, monkeyp
     assert options.enable_mem_pattern == tuning.mem_pattern and options.enable_cpu_mem_arena == tuning.arena
     assert options.inter_op_num_threads == tuning.inter_op
     assert (options.execution_mode == ort.ExecutionMode.ORT_PARALLEL) == (tuning.mode == "parallel")
+    spinning = "1" if tuning.spin else "0"
+    assert options.get_session_config_entry("session.intra_op.allow_spinning") == spinning
+    assert options.get_session_config_entry("session.inter_op.allow_spinning") == spinning
     tuned = tuned_predictor.predict(image, image[::-1].copy(), K)
     for name in ("depth1", "flow", "scene_flow", "rigidity", "ego_motion"):
         np.testing.assert_array_equal(getattr(tuned, name), getattr(plain, name))
