@@ -138,7 +138,6 @@ class DataConfig:
             if any(g < 1 for g in self.real_max_gaps):
                 raise ValueError(f"frame gaps must be at least 1; got {self.real_max_gaps}")
 
-
     def folder_max_gaps(self) -> tuple[int, ...]:
         """The largest frame gap of each ``real_frames`` folder, in order."""
         if not self.real_max_gaps:
