@@ -140,14 +140,15 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
     """Run the pairs (:func:`emr_infer.runtime.batch.run_batch`) with a progress bar; returns
     its :class:`~emr_infer.runtime.batch.BatchSummary`."""
     from emr_infer import __version__
-    from emr_infer.runtime.batch import run_batch
+    from emr_infer.runtime.batch import batch_tuning, run_batch
     from emr_infer.runtime.images import Shard, open_source
     from emr_infer.runtime.predictor import Predictor
 
     shard = Shard.parse(shard_text)
     source = open_source(inputs)
-    predictor = Predictor(model, providers=providers, threads=threads, max_pixels=max_pixels)
     total = sum(shard.selects(i) for i in range(len(source)))
+    predictor = Predictor(model, providers=providers, threads=threads, max_pixels=max_pixels,
+                          tuning=batch_tuning(total, depth))
     with pair_progress() as progress:
         task = progress.add_task("emr infer", total=total or None)
         return run_batch(source, output, predictor, intrinsics=camera.intrinsics, baseline=camera.baseline,

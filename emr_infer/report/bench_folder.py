@@ -1,5 +1,6 @@
 """``emr bench --folder``: the end-to-end rate of ``emr infer`` on a folder of frames, beside the
-model-only rate measured in the same process.
+model-only rate measured in the same process (the session settings ``emr infer`` gives such a
+run, :func:`emr_infer.runtime.batch.batch_tuning`).
 
 Each prefetch depth runs in a fresh interpreter (``python -m emr_infer.report.bench_folder
 folder SPEC_JSON``, the protocol of :func:`emr_infer.report.bench_workers.worker_main`), so its
@@ -76,7 +77,7 @@ def _folder_bytes(root: Path) -> int:
 def folder_worker(spec: FolderSpec) -> FolderRow:
     """Measure one folder run (module docstring)."""
     from emr_infer.geometry.camera import Intrinsics
-    from emr_infer.runtime.batch import run_batch
+    from emr_infer.runtime.batch import batch_tuning, run_batch
     from emr_infer.runtime.images import FileSource, open_source
     from emr_infer.runtime.predictor import IntrinsicsFallbackWarning, Predictor, default_intrinsics
 
@@ -85,7 +86,7 @@ def folder_worker(spec: FolderSpec) -> FolderRow:
         raise EmrError(f"--folder {spec.folder}: give a folder of frames or a pair list, not a video")
     source = source.head(spec.pairs)
     start = time.perf_counter()
-    predictor = Predictor(spec.model, threads=spec.threads)
+    predictor = Predictor(spec.model, threads=spec.threads, tuning=batch_tuning(len(source), spec.depth))
     predictor.wait_optimised()  # a cold cache: the optimised graph before anything is timed
     startup = time.perf_counter() - start
     image1, image2 = bench_inputs(predictor.model_size)

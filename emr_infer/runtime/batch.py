@@ -27,6 +27,7 @@ from emr_infer.runtime.outputs import (DEFAULT_FORMATS, EGO_MOTION, NonFiniteOut
                                        result_record, result_state, write_result)
 from emr_infer.runtime.pipeline import DEFAULT_DEPTH, staged
 from emr_infer.runtime.predictor import Predictor, PreparedPair
+from emr_infer.runtime.tuning import DEFAULT_TUNING, SessionTuning
 
 WRITTEN, SKIPPED, FAILED = "written", "skipped", "failed"
 
@@ -161,6 +162,15 @@ class PairWriter:
                 raise
             return PairResult(spec.pair_id, FAILED, job.dest, None, str(err))
         return PairResult(spec.pair_id, WRITTEN, job.dest, np.asarray(prediction.ego_motion, np.float64))
+
+
+def batch_tuning(pairs: int, depth: int) -> SessionTuning:
+    """The session settings of a batch run of ``pairs`` pairs with prefetch ``depth``: with the
+    stages overlapped (more than one pair, ``depth`` > 0) onnxruntime's worker threads do not
+    spin-wait, so the reader and writer threads get the cores between the model's parallel
+    sections (the same outputs; on 2 cores the folder rate rose by 6-17 % in MODEL.md's
+    measurement); else the defaults."""
+    return SessionTuning(spin=False) if pairs > 1 and depth > 0 else DEFAULT_TUNING
 
 
 def read_ego_motion(folder: Path) -> np.ndarray:

@@ -61,3 +61,10 @@ def test_a_tuned_session_gives_the_same_outputs(fixture_model, tmp_path, monkeyp
     tuned = tuned_predictor.predict(image, image[::-1].copy(), K)
     for name in ("depth1", "flow", "scene_flow", "rigidity", "ego_motion"):
         np.testing.assert_array_equal(getattr(tuned, name), getattr(plain, name))
+
+
+def test_a_pipelined_batch_run_has_its_worker_threads_sleep_instead_of_spin():
+    from emr_infer.runtime.batch import batch_tuning
+
+    assert batch_tuning(9, 2) == SessionTuning(spin=False)
+    assert batch_tuning(9, 0) == SessionTuning() and batch_tuning(1, 2) == SessionTuning()
