@@ -84,9 +84,7 @@ def encode_flow(flow: np.ndarray, valid: np.ndarray | None = None, bgr: bool = F
     u, v, flag = (2, 1, 0) if bgr else (0, 1, 2)
     out[..., u] = scaled[..., 0]  # the cast truncates, as astype does
     out[..., v] = scaled[..., 1]
-    out[..., flag] = ok
-    if invalid is not None:
-        out[invalid] = 0
+    out[..., flag] = ok  # an invalid pixel: (0, 0, 0), its scaled values zeroed above
     return out
 
 

@@ -25,12 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
+from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.geometry.camera import Intrinsics
 from emr_infer.geometry.se3 import relative_motions
+from emr_infer.kitti.calib import raw_calib_for_width
 from emr_infer.kitti.datasets import KittiOdometry
-from emr_infer.kitti.png import read_flow_png
-from emr_infer.report.card_sets import KITTI_BASELINE, resolve_samples
-from emr_infer.report.card_sets import _camera as raw_camera
+from emr_infer.kitti.png import png_size, read_flow_png
+from emr_infer.report.card_sets import resolve_samples
 from emr_infer.report.evaluate_model import odometry_pairs
 from emr_infer.runtime.images import ImageConversionWarning, load_image
 from emr_infer.runtime.predictor import Predictor
@@ -54,9 +55,10 @@ def ratio_table(name: str, true_len: np.ndarray, pred_len: np.ndarray) -> None:
 def kitti_000000(predictor: Predictor, samples: Path) -> None:
     split = samples / "scene_flow_2015" / "training"
     first = split / "image_2" / "000000_10.png"
+    camera = raw_calib_for_width(png_size(first)[0]).intrinsics(2)  # as emr card takes it
     result = predictor.predict(load_image(first), load_image(split / "image_2" / "000000_11.png"),
-                               raw_camera(first), KITTI_BASELINE)
-    truth, valid = read_flow_png(next(iter(sorted((split / "flow_gt_unknown_type").glob("000000_10.png")))))
+                               camera, KITTI_BASELINE)
+    truth, valid = read_flow_png(split / "flow_gt_unknown_type" / "000000_10.png")
     mask = valid > 0
     ratio_table("KITTI 2015 000000", np.linalg.norm(truth, axis=-1)[mask],
                 np.linalg.norm(result.flow, axis=-1)[mask])
