@@ -26,6 +26,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from emr_infer.atomic import PARTIAL, partial_folder, publish_tree, remove_dead_partials
 from emr_infer.errors import EmrError
 from emr_infer.synth.layouts import METADATA, check_size, write_odometry_tree, write_raw_tree, write_scene_flow_tree
+from emr_infer.synth.trajectory import SPEED_RANGE, check_speed_range
 from emr_infer.synth.variety import LOOKS, check_look
 
 _SIZE = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
@@ -37,6 +38,22 @@ def parse_size(text: str) -> tuple[int, int]:
     if match is None:
         raise EmrError(f"--size must look like 1242x375 (width x height), got {text!r}")
     return check_size((int(match.group(1)), int(match.group(2))))
+
+
+#: --speed's default: the town speeds the trees were always drawn at.
+_DEFAULT_SPEED = f"{SPEED_RANGE[0]:g},{SPEED_RANGE[1]:g}"
+
+
+def parse_speed(text: str) -> tuple[float, float]:
+    """``--speed LOW,HIGH`` (metres per frame) as a checked range."""
+    try:
+        low, high = (float(v) for v in text.split(","))
+    except ValueError:
+        raise EmrError(f"--speed must look like 0.3,1.5 (lowest,highest metres per frame), got {text!r}") from None
+    try:
+        return check_speed_range((low, high))
+    except EmrError:
+        raise EmrError(f"--speed needs 0 <= lowest <= highest metres per frame, got {text!r}") from None
 
 
 def prepare_out(out: Path, force: bool) -> Path:
@@ -160,17 +177,20 @@ def scene_flow_command(out: Path, seed: int, size_text: str, force: bool, jobs: 
 @click.option("--frames", type=int, default=100, show_default=True, help="Frames per drive (10 Hz).")
 @click.option("--exact/--no-exact", default=False, show_default=True,
               help="Also write the float ground truth of every pair (<drive>/emr_exact; about 2x slower).")
+@click.option("--speed", "speed_text", default=_DEFAULT_SPEED, show_default=True,
+              help="The ego car's range of cruising speeds, LOW,HIGH metres per frame (10 Hz: 1 = 36 km/h; "
+                   "a highway is about 2-3). A range other than the default is recorded in <out>/emr_synth.json.")
 def raw_command(out: Path, seed: int, size_text: str, force: bool, jobs: int, look: str, drives: int, frames: int,
-                exact: bool) -> None:
+                exact: bool, speed_text: str) -> None:
     """A KITTI raw tree (<date>/<drive>/image_02|03/data) with kitti_train/valid/full split lists
     (varied look: one date, hence one calibration, per drive)."""
-    size, look = parse_size(size_text), check_look(look)
+    size, look, speed = parse_size(size_text), check_look(look), parse_speed(speed_text)
     _at_least("--seed", seed, 0)
     _at_least("--jobs", jobs)
     _at_least("--drives", drives)
     _at_least("--frames", frames, 2)
     render_staged(out, force, "raw frames",
-                  lambda root, p: write_raw_tree(root, drives, frames, seed, size, p, exact, look, jobs))
+                  lambda root, p: write_raw_tree(root, drives, frames, seed, size, p, exact, look, jobs, speed))
     click.echo(f"wrote {drives} drive(s) of {frames} frames of {size[0]}x{size[1]} to {out}{_look_note(look, out)}")
 
 
@@ -178,15 +198,18 @@ def raw_command(out: Path, seed: int, size_text: str, force: bool, jobs: int, lo
 @_common
 @click.option("--sequences", type=int, default=2, show_default=True, help="Number of sequences.")
 @click.option("--frames", type=int, default=100, show_default=True, help="Frames per sequence (10 Hz).")
+@click.option("--speed", "speed_text", default=_DEFAULT_SPEED, show_default=True,
+              help="The ego car's range of cruising speeds, LOW,HIGH metres per frame (10 Hz: 1 = 36 km/h; "
+                   "a highway is about 2-3). A range other than the default is recorded in <out>/emr_synth.json.")
 def odometry_command(out: Path, seed: int, size_text: str, force: bool, jobs: int, look: str, sequences: int,
-                     frames: int) -> None:
+                     frames: int, speed_text: str) -> None:
     """A KITTI odometry tree (sequences/XX/image_2|3, calib.txt, times.txt; poses/XX.txt)."""
-    size, look = parse_size(size_text), check_look(look)
+    size, look, speed = parse_size(size_text), check_look(look), parse_speed(speed_text)
     _at_least("--seed", seed, 0)
     _at_least("--jobs", jobs)
     _at_least("--sequences", sequences)
     _at_least("--frames", frames, 2)
     render_staged(out, force, "odometry frames",
-                  lambda root, p: write_odometry_tree(root, sequences, frames, seed, size, p, look, jobs))
+                  lambda root, p: write_odometry_tree(root, sequences, frames, seed, size, p, look, jobs, speed))
     click.echo(f"wrote {sequences} sequence(s) of {frames} frames of {size[0]}x{size[1]} "
                f"to {out}{_look_note(look, out)}")

@@ -16,7 +16,7 @@ from emr_infer.geometry.se3 import se3_inverse
 from emr_infer.synth.street import (StreetStyle, frontage, parked_cars, random_layout, road, sidewalks,
                                     street_furniture)
 from emr_infer.synth.traffic import body_trajectory, random_traffic
-from emr_infer.synth.trajectory import SPEED_RANGE, ego_trajectory
+from emr_infer.synth.trajectory import SPEED_RANGE, check_speed_range, ego_trajectory
 from emr_infer.synth.variety import Variety, check_look, draw_variety
 from emr_infer.synth.world import Body, Primitive, World, primitive_distance
 
@@ -50,15 +50,17 @@ def clearance(primitives: tuple[Primitive, ...], body_poses: np.ndarray, centres
     return primitive_distance(kind[None, :, None], size[None, :, None], pts).min(axis=(0, 2))
 
 
-def random_world(rng: np.random.Generator, frames: int, variety: Variety | None = None) -> World:
+def random_world(rng: np.random.Generator, frames: int, variety: Variety | None = None,
+                 speed_range: tuple[float, float] = SPEED_RANGE) -> World:
     """A random street drive of ``frames`` frames (see the package docstring for the content).
 
     ``variety`` (varied look) sets the street style, moves the rig to its camera mount, and
-    gives the lens and the sun; None is the kitti look.
+    gives the lens and the sun; None is the kitti look. ``speed_range`` bounds the ego car's
+    cruising speeds (metres per frame).
     """
     style = StreetStyle() if variety is None else variety.street
-    layout = random_layout(rng, (-30.0, frames * SPEED_RANGE[1] + LOOK_AHEAD), style)
-    camera_poses = ego_trajectory(rng, frames, layout.lane_x)
+    layout = random_layout(rng, (-30.0, frames * speed_range[1] + LOOK_AHEAD), style)
+    camera_poses = ego_trajectory(rng, frames, layout.lane_x, speed_range)
     if variety is not None:
         camera_poses = variety.mount.apply(camera_poses)
     centres = _camera_centres(camera_poses, KITTI_BASELINE)
@@ -94,9 +96,11 @@ def scene_flow_world(seed: int, index: int, look: str = "kitti") -> World:
     return random_world(rng, 2, world_variety(seed, "scene-flow", index, look))
 
 
-def drive_world(seed: int, index: int, frames: int, stream: str = "raw", look: str = "kitti") -> World:
-    """World of drive (``stream`` "raw") or sequence ("odometry") ``index`` of ``frames`` frames."""
+def drive_world(seed: int, index: int, frames: int, stream: str = "raw", look: str = "kitti",
+                speed_range: tuple[float, float] = SPEED_RANGE) -> World:
+    """World of drive (``stream`` "raw") or sequence ("odometry") ``index`` of ``frames`` frames,
+    the ego car cruising at speeds in ``speed_range`` (metres per frame)."""
     if frames < 2:
         raise ValueError(f"a drive needs at least 2 frames, got {frames}")
     return random_world(np.random.default_rng([seed, STREAMS[stream], index]), frames,
-                        world_variety(seed, stream, index, look))
+                        world_variety(seed, stream, index, look), check_speed_range(speed_range))

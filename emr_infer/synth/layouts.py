@@ -20,7 +20,10 @@ that many processes (one thread each); the bytes written are the same as with on
 draws a camera, street and photometric response per pair/drive/sequence: the images pass
 through the drawn camera's response (:mod:`emr_infer.synth.camera_look`) after rendering, the
 calibration files and exact GT hold the drawn intrinsics, and ``emr_synth.json`` at the root
-records every drawn parameter. A raw drive of the varied look has its own recording date
+records every drawn parameter. ``speed_range`` (raw drives and odometry sequences) bounds the
+ego car's cruising speeds in metres per frame (default 0.3-1.5, town driving at 10 Hz; a
+highway is about 2-3); a range other than the default is recorded in ``emr_synth.json``.
+A raw drive of the varied look has its own recording date
 (2000_01_01 plus the drive's index in days), so that each drive has its own calibration file.
 """
 
@@ -47,6 +50,7 @@ from emr_infer.kitti.png import write_disp_png, write_flow_png
 from emr_infer.kitti.poses import write_poses
 from emr_infer.synth.exact import write_exact
 from emr_infer.synth.generate import STREAMS, drive_world, scene_flow_world, world_variety
+from emr_infer.synth.trajectory import SPEED_RANGE, check_speed_range
 from emr_infer.synth.render import render_frame
 from emr_infer.synth.sample import SynthSample, render_pair
 from emr_infer.synth.variety import (EXPOSURE_STREAM, NOISE_STREAM, VARIETY_STREAM, Variety, check_look,
@@ -190,15 +194,21 @@ def write_scene_flow_tree(out: str | os.PathLike, count: int, seed: int, size_wh
 
 
 def _write_metadata(root: Path, layout: str, seed: int, size_wh: tuple[int, int], look: str,
-                    records: dict[str, dict]) -> None:
-    """``emr_synth.json``: the varied look's draws per pair/drive/sequence (the kitti look
-    writes nothing, so its trees stay as they always were)."""
+                    records: dict[str, dict], speed_range: tuple[float, float] = SPEED_RANGE) -> None:
+    """``emr_synth.json``: the varied look's draws per pair/drive/sequence and the ego speed
+    range when it is not the default (the kitti look at the default speeds writes nothing, so
+    its trees stay as they always were)."""
+    speed = {} if tuple(speed_range) == SPEED_RANGE else {"ego_speed_range_m_per_frame": list(speed_range)}
     if look == "kitti":
+        if speed:
+            meta = {"generator": "emr synth", "layout": layout, "look": look, "seed": seed,
+                    "size_wh": list(size_wh), **speed}
+            atomic_write_text(root / METADATA, json.dumps(meta, indent=1) + "\n")
         return
     streams = (f"stream {STREAMS[layout]}; variety: default_rng([seed, stream, index, {VARIETY_STREAM}]); per frame "
                f"and camera c (0 left, 1 right): exposure jitter [seed, stream, index, {EXPOSURE_STREAM}, frame, c], "
                f"sensor noise [seed, stream, index, {NOISE_STREAM}, frame, c]")
-    meta = {"generator": "emr synth", "layout": layout, "look": look, "seed": seed, "size_wh": list(size_wh),
+    meta = {"generator": "emr synth", "layout": layout, "look": look, "seed": seed, "size_wh": list(size_wh), **speed,
             "random_streams": streams, "street_textures": varied_palette(), "items": records}
     atomic_write_text(root / METADATA, json.dumps(meta, indent=1) + "\n")
 
@@ -245,11 +255,12 @@ def _raw_drive_name(d: int, look: str) -> str:
 
 
 def _write_raw_drive(root: Path, frames: int, seed: int, size_wh: tuple[int, int], exact: bool, look: str,
-                     d: int, tick: Callable[[], None]) -> dict | None:
+                     speed_range: tuple[float, float], d: int, tick: Callable[[], None]) -> dict | None:
     """Render and write raw drive ``d`` (and its date's calibration when it is the date's
     first drive); its variety record (None for the kitti look)."""
     name = _raw_drive_name(d, look)
-    world, variety = drive_world(seed, d, frames, "raw", look), world_variety(seed, "raw", d, look)
+    world = drive_world(seed, d, frames, "raw", look, speed_range)
+    variety = world_variety(seed, "raw", d, look)
     date_dir = root / name[:10]
     if d == 0 or variety is not None:
         K = world.intrinsics(size_wh)
@@ -270,16 +281,18 @@ def _write_raw_drive(root: Path, frames: int, seed: int, size_wh: tuple[int, int
 
 def write_raw_tree(out: str | os.PathLike, drives: int, frames: int, seed: int,
                    size_wh: tuple[int, int] = REFERENCE_SIZE, progress: Progress | None = None,
-                   exact: bool = False, look: str = "kitti", jobs: int = 1) -> Path:
-    """Render ``drives`` drives of ``frames`` frames into a KITTI raw tree with split lists."""
-    size_wh, look = check_size(size_wh), check_look(look)
+                   exact: bool = False, look: str = "kitti", jobs: int = 1,
+                   speed_range: tuple[float, float] = SPEED_RANGE) -> Path:
+    """Render ``drives`` drives of ``frames`` frames into a KITTI raw tree with split lists;
+    the ego car cruises at speeds in ``speed_range`` (metres per frame)."""
+    size_wh, look, speed_range = check_size(size_wh), check_look(look), check_speed_range(speed_range)
     root = Path(out)
     names = [_raw_drive_name(d, look) for d in range(drives)]
-    work = functools.partial(_write_raw_drive, root, frames, seed, size_wh, exact, look)
+    work = functools.partial(_write_raw_drive, root, frames, seed, size_wh, exact, look, speed_range)
     results = _render_items(work, drives, jobs, frames, progress)
     records = {name: record for name, record in zip(names, results) if record is not None}
     _write_split_lists(root, names, frames)
-    _write_metadata(root, "raw", seed, size_wh, look, records)
+    _write_metadata(root, "raw", seed, size_wh, look, records, speed_range)
     return root
 
 
@@ -303,9 +316,10 @@ def _write_split_lists(root: Path, names: list[str], frames: int) -> None:
 
 
 def _write_odometry_sequence(root: Path, frames: int, seed: int, size_wh: tuple[int, int], look: str,
-                             s: int, tick: Callable[[], None]) -> dict | None:
+                             speed_range: tuple[float, float], s: int, tick: Callable[[], None]) -> dict | None:
     """Render and write odometry sequence ``s``; its variety record (None for the kitti look)."""
-    world, variety = drive_world(seed, s, frames, "odometry", look), world_variety(seed, "odometry", s, look)
+    world = drive_world(seed, s, frames, "odometry", look, speed_range)
+    variety = world_variety(seed, "odometry", s, look)
     seq = root / "sequences" / f"{s:02d}"
     left, right = projections(world.intrinsics(size_wh), world.baseline)
     write_odometry_calib(seq / "calib.txt", OdometryCalib(P=(left, right, left, right), Tr=np.eye(4)[:3]))
@@ -320,12 +334,14 @@ def _write_odometry_sequence(root: Path, frames: int, seed: int, size_wh: tuple[
 
 def write_odometry_tree(out: str | os.PathLike, sequences: int, frames: int, seed: int,
                         size_wh: tuple[int, int] = REFERENCE_SIZE, progress: Progress | None = None,
-                        look: str = "kitti", jobs: int = 1) -> Path:
-    """Render ``sequences`` sequences of ``frames`` frames into a KITTI odometry tree."""
-    size_wh, look = check_size(size_wh), check_look(look)
+                        look: str = "kitti", jobs: int = 1,
+                        speed_range: tuple[float, float] = SPEED_RANGE) -> Path:
+    """Render ``sequences`` sequences of ``frames`` frames into a KITTI odometry tree; the ego
+    car cruises at speeds in ``speed_range`` (metres per frame)."""
+    size_wh, look, speed_range = check_size(size_wh), check_look(look), check_speed_range(speed_range)
     root = Path(out)
-    work = functools.partial(_write_odometry_sequence, root, frames, seed, size_wh, look)
+    work = functools.partial(_write_odometry_sequence, root, frames, seed, size_wh, look, speed_range)
     results = _render_items(work, sequences, jobs, frames, progress)
     records = {f"{s:02d}": record for s, record in enumerate(results) if record is not None}
-    _write_metadata(root, "odometry", seed, size_wh, look, records)
+    _write_metadata(root, "odometry", seed, size_wh, look, records, speed_range)
     return root

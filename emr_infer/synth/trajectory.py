@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from emr_infer.errors import EmrError
 from emr_infer.geometry.se3 import from_rt, so3_exp
 
 #: Height of the left camera above the road, metres (KITTI: 1.65).
@@ -18,10 +19,20 @@ SPEED_RANGE = (0.3, 1.5)
 MAX_ACCEL = 0.03
 
 
-def speed_profile(rng: np.random.Generator, frames: int) -> np.ndarray:
-    """(F,) speeds in metres per frame: cruising targets, smooth changes and occasional stops."""
+def check_speed_range(speed_range: tuple[float, float]) -> tuple[float, float]:
+    """``speed_range`` as two floats 0 <= low <= high (metres per frame), or EmrError."""
+    low, high = (float(v) for v in speed_range)
+    if not 0.0 <= low <= high or not np.isfinite(high):
+        raise EmrError(f"an ego speed range needs 0 <= low <= high metres per frame, got {speed_range!r}")
+    return low, high
+
+
+def speed_profile(rng: np.random.Generator, frames: int,
+                  speed_range: tuple[float, float] = SPEED_RANGE) -> np.ndarray:
+    """(F,) speeds in metres per frame: cruising targets drawn from ``speed_range``, smooth
+    changes and occasional stops. The default range draws exactly what it always drew."""
     speed = np.empty(frames)
-    v = 0.0 if rng.random() < 0.08 else rng.uniform(*SPEED_RANGE)
+    v = 0.0 if rng.random() < 0.08 else rng.uniform(*speed_range)
     target = v
     stop_left = 0
     for k in range(frames):
@@ -29,7 +40,7 @@ def speed_profile(rng: np.random.Generator, frames: int) -> np.ndarray:
             stop_left -= 1
             target = 0.0
         elif rng.random() < 0.03:
-            target = rng.uniform(*SPEED_RANGE)
+            target = rng.uniform(*speed_range)
         elif rng.random() < 0.006:
             stop_left = int(rng.integers(5, 30))
         v += float(np.clip(target - v, -MAX_ACCEL, MAX_ACCEL))
@@ -37,13 +48,15 @@ def speed_profile(rng: np.random.Generator, frames: int) -> np.ndarray:
     return speed
 
 
-def ego_trajectory(rng: np.random.Generator, frames: int, lane_x: float) -> np.ndarray:
-    """Left-camera poses (F, 4, 4) camera -> road frame, keeping the lane centred at ``lane_x``.
+def ego_trajectory(rng: np.random.Generator, frames: int, lane_x: float,
+                   speed_range: tuple[float, float] = SPEED_RANGE) -> np.ndarray:
+    """Left-camera poses (F, 4, 4) camera -> road frame, keeping the lane centred at ``lane_x``,
+    at speeds of :func:`speed_profile` over ``speed_range``.
 
     Yaw follows a damped lane-keeping controller with noise (a few tenths of a degree a
     frame); pitch and roll are small oscillations. Frame 0 starts near z = 0.
     """
-    speed = speed_profile(rng, frames)
+    speed = speed_profile(rng, frames, speed_range)
     x = lane_x + rng.uniform(-0.3, 0.3)
     z, yaw = 0.0, rng.uniform(-0.03, 0.03)
     pitch_phase, roll_phase = rng.uniform(0, 2 * np.pi, 2)

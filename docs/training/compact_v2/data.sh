@@ -6,7 +6,10 @@
 # - merged2 (period 6): those two and as many again, KITTI look seed 3000 (2002) and varied
 #   look seed 4000 (2003);
 # - merged3 (period 7 on): those four and 70 drives more, KITTI look seed 5000 (2004) and varied
-#   look seed 6000 (2005).
+#   look seed 6000 (2005);
+# - merged4 (period 18 on): those six and 80 drives at highway speeds (1.2-3.2 m a frame, 43-115
+#   km/h; the others drive at the town speeds 0.3-1.5), KITTI look seed 7000 (2006) and varied
+#   look seed 8000 (2007).
 # The real frames of real_frames.py go to DATA_DIR/real when SHARED (../shared beside the
 # checkout) holds the real sequences (the device's copy has none).
 # Usage: data.sh DATA_DIR   (skips what exists; JOBS rendering processes, default all cores:
@@ -15,25 +18,28 @@ set -euo pipefail
 D=${1:?usage: data.sh DATA_DIR}
 JOBS=${JOBS:-$(nproc)}
 mkdir -p "$D"
-# tree, seed, drives, look (one line per tree; the roots below join the first 2, 4 and 6)
-while read -r tree seed drives look; do
+# tree, seed, drives, look, ego speeds (one line per tree; the roots below join the first 2, 4,
+# 6 and 8)
+while read -r tree seed drives look speed; do
   [ -f "$D/$tree/kitti_full.txt" ] || emr synth raw --out "$D/$tree" --seed "$seed" --size 400x120 \
-    --drives "$drives" --frames 20 --exact --look "$look" --jobs "$JOBS" < /dev/null
+    --drives "$drives" --frames 20 --exact --look "$look" --speed "$speed" --jobs "$JOBS" < /dev/null
 done <<'TREES'
-kitti 1000 30 kitti
-varied 2000 40 varied
-kitti2 3000 30 kitti
-varied2 4000 40 varied
-kitti3 5000 30 kitti
-varied3 6000 40 varied
+kitti 1000 30 kitti 0.3,1.5
+varied 2000 40 varied 0.3,1.5
+kitti2 3000 30 kitti 0.3,1.5
+varied2 4000 40 varied 0.3,1.5
+kitti3 5000 30 kitti 0.3,1.5
+varied3 6000 40 varied 0.3,1.5
+kitti4 7000 40 kitti 1.2,3.2
+varied4 8000 40 varied 1.2,3.2
 TREES
 python3 - "$D" <<'PY'
 import sys
 from pathlib import Path
 root = Path(sys.argv[1])
 TREES = (("kitti", "2001"), ("varied", "2000"), ("kitti2", "2002"), ("varied2", "2003"),
-         ("kitti3", "2004"), ("varied3", "2005"))  # each tree's year
-ROOTS = {"merged": TREES[:2], "merged2": TREES[:4], "merged3": TREES[:6]}
+         ("kitti3", "2004"), ("varied3", "2005"), ("kitti4", "2006"), ("varied4", "2007"))  # each tree's year
+ROOTS = {"merged": TREES[:2], "merged2": TREES[:4], "merged3": TREES[:6], "merged4": TREES[:8]}
 for name, trees in ROOTS.items():
     merged = root / name
     merged.mkdir(exist_ok=True)

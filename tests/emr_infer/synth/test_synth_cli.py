@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -9,6 +10,8 @@ from emr_infer.cli import main
 from emr_infer.cli.synth_cmd import parse_size
 from emr_infer.errors import EmrError
 from emr_infer.kitti.datasets import KittiOdometry, KittiRaw, SceneFlow2015
+from emr_infer.kitti.poses import read_poses
+from emr_infer.synth.trajectory import MAX_ACCEL, SPEED_RANGE
 
 SMALL = ["--size", "96x32", "--seed", "4"]
 
@@ -168,3 +171,55 @@ def test_parse_size(text, size):
 def test_parse_size_rejects(text):
     with pytest.raises(EmrError):
         parse_size(text)
+
+
+def _steps(poses):
+    """Distance the left camera travels between consecutive frames, metres."""
+    return np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+
+
+@pytest.mark.parametrize("command, count", [("raw", "--drives"), ("odometry", "--sequences")])
+def test_speed_sets_the_ego_speeds_and_is_recorded(tmp_path, command, count):
+    """Drives at 2.5-3 m a frame move 2.5-3 m a frame (a drive starts at a speed in the range,
+    or at rest, and the speed changes by at most MAX_ACCEL a frame); the range goes to
+    emr_synth.json."""
+    result = run(command, "--out", tmp_path, count, 3, "--frames", 6, "--speed", "2.5,3", *SMALL)
+    assert result.exit_code == 0, result.output
+    if command == "raw":
+        poses = [read_poses(tmp_path / "2000_01_01" / f"2000_01_01_drive_{d:04d}_sync" / "poses.txt")
+                 for d in (1, 2, 3)]
+    else:
+        poses = [KittiOdometry(tmp_path).poses(s) for s in ("00", "01", "02")]
+    moving = 0
+    for p in poses:
+        steps = _steps(p)
+        assert steps.max() < 3.0 + 0.01, steps
+        if steps.max() > 6 * MAX_ACCEL + 0.01:  # not a drive that starts at rest
+            assert steps.min() > 2.5 - 6 * MAX_ACCEL - 0.01, steps
+            moving += 1
+    assert moving >= 1
+    meta = json.loads((tmp_path / "emr_synth.json").read_text())
+    assert meta["ego_speed_range_m_per_frame"] == [2.5, 3.0] and meta["look"] == "kitti"
+
+
+def test_the_default_speed_writes_the_tree_of_old(tmp_path):
+    """--speed 0.3,1.5 (the default) gives the same bytes as no --speed and no metadata file."""
+    for name, speed in (("a", []), ("b", ["--speed", "0.3,1.5"])):
+        assert run("raw", "--out", tmp_path / name, "--drives", 1, "--frames", 3, *speed, *SMALL).exit_code == 0
+    assert _tree_bytes(tmp_path / "a") == _tree_bytes(tmp_path / "b")
+    assert not (tmp_path / "a" / "emr_synth.json").exists()
+    steps = _steps(read_poses(tmp_path / "a" / "2000_01_01" / "2000_01_01_drive_0001_sync" / "poses.txt"))
+    assert steps.max() <= SPEED_RANGE[1] + 0.01
+
+
+def test_varied_look_records_its_speed_with_its_draws(tmp_path):
+    result = run("raw", "--out", tmp_path, "--drives", 1, "--frames", 2, "--look", "varied", "--speed", "1,2", *SMALL)
+    assert result.exit_code == 0, result.output
+    meta = json.loads((tmp_path / "emr_synth.json").read_text())
+    assert meta["ego_speed_range_m_per_frame"] == [1.0, 2.0] and len(meta["items"]) == 1
+
+
+@pytest.mark.parametrize("speed", ["3,1", "-1,2", "x", "1", "1,2,3", "1,inf", "nan,1"])
+def test_bad_speed_is_one_line_and_writes_nothing(tmp_path, speed):
+    _one_error_line(run("raw", "--out", tmp_path / "o", "--drives", 1, "--frames", 2, "--speed", speed, *SMALL))
+    assert not (tmp_path / "o").exists()

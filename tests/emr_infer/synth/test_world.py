@@ -97,3 +97,16 @@ def test_ego_keeps_its_lane_with_small_yaw_and_pitch():
     assert np.abs(np.arcsin(forward[:, 1])).max() < 0.02  # pitch
     steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
     assert steps.max() <= SPEED_RANGE[1] + 0.01
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_speed_profile_keeps_to_a_given_range(seed):
+    v = speed_profile(np.random.default_rng(seed), 400, (2.0, 3.0))
+    moving = v[v > 0]
+    assert moving.max() <= 3.0 and np.abs(np.diff(v)).max() <= MAX_ACCEL + 1e-12
+    assert np.median(moving) > 2.0  # cruising in the range, not on the way to it
+
+
+def test_the_default_speed_range_draws_what_it_always_drew():
+    a = speed_profile(np.random.default_rng(3), 200)
+    np.testing.assert_array_equal(a, speed_profile(np.random.default_rng(3), 200, SPEED_RANGE))
