@@ -50,9 +50,9 @@ from emr_infer.kitti.png import write_disp_png, write_flow_png
 from emr_infer.kitti.poses import write_poses
 from emr_infer.synth.exact import write_exact
 from emr_infer.synth.generate import STREAMS, drive_world, scene_flow_world, world_variety
-from emr_infer.synth.trajectory import SPEED_RANGE, check_speed_range
 from emr_infer.synth.render import render_frame
 from emr_infer.synth.sample import SynthSample, render_pair
+from emr_infer.synth.trajectory import SPEED_RANGE, check_speed_range
 from emr_infer.synth.variety import (EXPOSURE_STREAM, NOISE_STREAM, VARIETY_STREAM, Variety, check_look,
                                      develop_frame, develop_sample, varied_palette, variety_record)
 from emr_infer.synth.world import FRAME_RATE, REFERENCE_SIZE, World
@@ -208,8 +208,8 @@ def _write_metadata(root: Path, layout: str, seed: int, size_wh: tuple[int, int]
     streams = (f"stream {STREAMS[layout]}; variety: default_rng([seed, stream, index, {VARIETY_STREAM}]); per frame "
                f"and camera c (0 left, 1 right): exposure jitter [seed, stream, index, {EXPOSURE_STREAM}, frame, c], "
                f"sensor noise [seed, stream, index, {NOISE_STREAM}, frame, c]")
-    meta = {"generator": "emr synth", "layout": layout, "look": look, "seed": seed, "size_wh": list(size_wh), **speed,
-            "random_streams": streams, "street_textures": varied_palette(), "items": records}
+    meta = {"generator": "emr synth", "layout": layout, "look": look, "seed": seed, "size_wh": list(size_wh),
+            **speed, "random_streams": streams, "street_textures": varied_palette(), "items": records}
     atomic_write_text(root / METADATA, json.dumps(meta, indent=1) + "\n")
 
 
