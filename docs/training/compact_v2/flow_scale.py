@@ -5,6 +5,12 @@ the model's size and the flow at the frames' size:
 
 - KITTI 2015 000000 (``samples/``): over the pixels with flow ground truth, binned by the
   ground truth's length in pixels, the median of |predicted flow| / |true flow|;
+- KITTI 2015 000000 at the model's size: the photometric error (the training's ``pe``, SSIM
+  weight 0.15) of frame 11 pulled onto frame 10 by the model's flow, by the ground truth's and
+  by zero flow, at the pixels with ground truth (the nearest one of each model pixel) whose
+  two warps stay inside the frame, binned by the truth's length at the frames' size. Where
+  the model's flow has the larger error, the photometric loss prefers the truth: a short flow
+  there is not what the monocular losses ask for (needs torch, the ``train`` extra);
 - the synthetic card tree (``--synthetic-tree``, ``emr card``'s seed-900000 tree; every 4th
   pair): the same ratio against the exact flow;
 - odometry 01 frames 0-50, every 5th pair (KITTI's grey camera): the translation of the
@@ -62,6 +68,45 @@ def kitti_000000(predictor: Predictor, samples: Path) -> None:
     mask = valid > 0
     ratio_table("KITTI 2015 000000", np.linalg.norm(truth, axis=-1)[mask],
                 np.linalg.norm(result.flow, axis=-1)[mask])
+
+
+def photometric_000000(predictor: Predictor, samples: Path) -> None:
+    import torch  # the training's photometric error; the other measurements need no torch
+
+    from models_src.losses.photometric import pe
+    from models_src.losses.warp import backward_warp
+
+    split = samples / "scene_flow_2015" / "training"
+    first = split / "image_2" / "000000_10.png"
+    width, height = png_size(first)
+    prepared = predictor.prepare(load_image(first), load_image(split / "image_2" / "000000_11.png"),
+                                 raw_calib_for_width(width).intrinsics(2), KITTI_BASELINE)
+    flow = predictor.run_prepared(prepared)["flow"]
+    h, w = flow.shape[:2]
+    truth, valid = read_flow_png(split / "flow_gt_unknown_type" / "000000_10.png")
+    rows = np.clip(np.rint((np.arange(h) + 0.5) * height / h - 0.5).astype(int), 0, height - 1)
+    cols = np.clip(np.rint((np.arange(w) + 0.5) * width / w - 0.5).astype(int), 0, width - 1)
+    truth, valid = truth[rows][:, cols], valid[rows][:, cols] > 0
+    length = np.linalg.norm(truth, axis=-1)
+    truth = truth * np.array([w / width, h / height])
+    image1, image2 = torch.from_numpy(prepared.tensor1), torch.from_numpy(prepared.tensor2)
+
+    def error(field: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tensor = torch.from_numpy(np.ascontiguousarray(field.transpose(2, 0, 1), dtype=np.float32))[None]
+        warped, inside = backward_warp(image2, tensor)
+        return pe(image1, warped).mean(1)[0].numpy(), inside[0, 0].numpy() > 0
+
+    with torch.no_grad():
+        (e_model, in_model), (e_true, in_true) = error(flow), error(truth)
+        e_zero, _ = error(np.zeros_like(flow))
+    print("KITTI 2015 000000 at the model size: photometric error (pe) of frame 11 warped by the flow "
+          "of the model / the truth / zero")
+    for lo, hi in BINS:
+        sel = valid & in_model & in_true & (length >= lo) & (length < hi)
+        if sel.any():
+            print(f"  true {lo:>3}-{hi if hi < 10_000 else 'inf':>3} px: {sel.sum():5d} pixels, pe "
+                  f"{e_model[sel].mean():.4f} / {e_true[sel].mean():.4f} / {e_zero[sel].mean():.4f}; "
+                  f"the model's the lower at {(e_model[sel] < e_true[sel]).mean():.1%}")
 
 
 def synthetic(predictor: Predictor, tree: Path) -> None:
@@ -125,6 +170,7 @@ def main() -> None:
     predictor = Predictor(args.model, threads=args.threads)
     samples = resolve_samples(args.samples)
     kitti_000000(predictor, samples)
+    photometric_000000(predictor, samples)
     if (args.synthetic_tree / "training" / "emr_exact").is_dir():
         synthetic(predictor, args.synthetic_tree)
     else:
