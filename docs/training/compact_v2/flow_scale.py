@@ -1,7 +1,7 @@
 """How long an exported model's optical flow is against the truth, by the truth's length.
 
-Three measurements, all with the runtime (:class:`emr_infer.runtime.predictor.Predictor`) at
-the model's size and the flow at the frames' size:
+Four measurements, all with the runtime (:class:`emr_infer.runtime.predictor.Predictor`) at
+the model's size and the flow at the frames' size unless they say otherwise:
 
 - KITTI 2015 000000 (``samples/``): over the pixels with flow ground truth, binned by the
   ground truth's length in pixels, the median of |predicted flow| / |true flow|;
