@@ -9,7 +9,9 @@
 #   look seed 6000 (2005);
 # - merged4 (period 18 on): those six and 80 drives at highway speeds (1.2-3.2 m a frame, 43-115
 #   km/h; the others drive at the town speeds 0.3-1.5), KITTI look seed 7000 (2006) and varied
-#   look seed 8000 (2007).
+#   look seed 8000 (2007);
+# - merged4h (period 19 on): the six and the first 15 drives of each fast tree (30 of 240
+#   drives fast, against 80 of 290 in merged4).
 # The real frames of real_frames.py go to DATA_DIR/real when SHARED (../shared beside the
 # checkout) holds the real sequences (the device's copy has none).
 # Usage: data.sh DATA_DIR   (skips what exists; JOBS rendering processes, default all cores:
@@ -39,15 +41,19 @@ from pathlib import Path
 root = Path(sys.argv[1])
 TREES = (("kitti", "2001"), ("varied", "2000"), ("kitti2", "2002"), ("varied2", "2003"),
          ("kitti3", "2004"), ("varied3", "2005"), ("kitti4", "2006"), ("varied4", "2007"))  # each tree's year
-ROOTS = {"merged": TREES[:2], "merged2": TREES[:4], "merged3": TREES[:6], "merged4": TREES[:8]}
+# a third element: only that tree's drives 1..N
+ROOTS = {"merged": TREES[:2], "merged2": TREES[:4], "merged3": TREES[:6], "merged4": TREES[:8],
+         "merged4h": TREES[:6] + tuple(tree + (15,) for tree in TREES[6:8])}
 for name, trees in ROOTS.items():
     merged = root / name
     merged.mkdir(exist_ok=True)
     for split in ("kitti_train.txt", "kitti_valid.txt", "kitti_full.txt"):
         lines = []
-        for tree, year in trees:
+        for tree, year, *most in trees:
             for line in (root / tree / split).read_text().splitlines():
                 drive, frame = line.split()
+                if most and int(drive.split("_drive_")[1][:4]) > most[0]:
+                    continue
                 old_date = drive[:10]
                 date = year + old_date[4:]
                 new_drive = date + drive[10:]
