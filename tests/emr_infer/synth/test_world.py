@@ -108,5 +108,8 @@ def test_speed_profile_keeps_to_a_given_range(seed):
 
 
 def test_the_default_speed_range_draws_what_it_always_drew():
-    a = speed_profile(np.random.default_rng(3), 200)
-    np.testing.assert_array_equal(a, speed_profile(np.random.default_rng(3), 200, SPEED_RANGE))
+    """Values of the speed profile before it took a range (commit 4337e60), seed 3."""
+    v = speed_profile(np.random.default_rng(3), 200)
+    np.testing.assert_allclose(v[[0, 50, 100, 199]],
+                               [0.5841726079153196, 1.4681523297196952, 0.738439759262119, 0.9727909497116047],
+                               rtol=0, atol=1e-15)
