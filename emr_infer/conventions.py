@@ -15,6 +15,8 @@
 
 #: KITTI's nominal stereo baseline in metres, used by every published self-supervised method.
 KITTI_BASELINE = 0.54
+#: Height of KITTI's cameras above the road in metres (the rig's published setup).
+KITTI_CAMERA_HEIGHT = 1.65
 #: Depth clamp used by the KITTI scene-flow and Eigen evaluations, metres.
 MIN_EVAL_DEPTH = 1e-3
 MAX_EVAL_DEPTH = 80.0

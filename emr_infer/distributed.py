@@ -132,17 +132,19 @@ class PairPredictor:
         single: ``output`` is the one result folder of a two-frame job (as ``emr infer F1 F2``).
         max_pixels: the largest frame accepted (as the Predictor's).
         float16: write the ``.npy`` arrays as float16 (as ``emr infer --float16``).
+        camera_height: rescale to this camera height, metres (as the Predictor's).
     """
 
     def __init__(self, model: str | None = None, *, output: str | None = None, formats: Sequence[str] = DEFAULT_FORMATS,
                  threads: int | None = None, providers: Sequence[str] | None = None, fail_fast: bool = False,
                  version: str = __version__, single: bool = False, max_pixels: int | None = MAX_PIXELS,
-                 float16: bool = False):
+                 float16: bool = False, camera_height: float | None = None):
         from emr_infer.runtime.batch import PairWriter
 
         if threads is None:
             threads = _assigned_cpus()
-        self.predictor = Predictor(model, providers=providers, threads=threads, max_pixels=max_pixels)
+        self.predictor = Predictor(model, providers=providers, threads=threads, max_pixels=max_pixels,
+                                   camera_height=camera_height)
         self.writer = None if output is None else PairWriter(output, self.predictor, formats=formats,
                                                              single=single, version=version, float16=float16)
         self.fail_fast = fail_fast
@@ -243,14 +245,15 @@ def run_on_ray(inputs: Sequence[str | os.PathLike], output: str | os.PathLike | 
                calib_size_wh: tuple[int, int] | None = None, shard: Shard = Shard(), fail_fast: bool = False,
                cpus_per_actor: int = 1, actors: int | None = None, batch_size: int = 4,
                providers: Sequence[str] | None = None, max_pixels: int | None = MAX_PIXELS,
-               version: str = __version__, float16: bool = False, udf: type = PairPredictor,
-               progress: Callable[[int, int], None] = lambda done, total: None) -> list[dict[str, object]]:
+               version: str = __version__, float16: bool = False, camera_height: float | None = None,
+               udf: type = PairPredictor, progress: Callable[[int, int], None] = lambda done, total: None) -> list[dict[str, object]]:
     """Run a job on Ray (module docstring); returns one row per pair in pair order.
 
     Args:
         inputs, intrinsics, baseline, calib_size_wh, shard: as :func:`pair_rows`.
         output: result root (None: compute only, e.g. for the T_ego of ``emr odometry``).
-        model, formats, fail_fast, providers, max_pixels, version, float16: as :class:`PairPredictor`.
+        model, formats, fail_fast, providers, max_pixels, version, float16, camera_height: as
+            :class:`PairPredictor`.
         address: a running cluster's address (None or "": start a local one, or join the one
             this process has already started).
         cpus_per_actor: CPUs (and onnxruntime threads) of each actor.
@@ -272,7 +275,7 @@ def run_on_ray(inputs: Sequence[str | os.PathLike], output: str | os.PathLike | 
     options = {"model": model, "output": None if output is None else str(Path(output).resolve()),
                "formats": tuple(formats), "threads": cpus_per_actor, "fail_fast": fail_fast, "version": version,
                "single": len(inputs) == 2, "providers": None if providers is None else tuple(providers),
-               "max_pixels": max_pixels, "float16": float16}
+               "max_pixels": max_pixels, "float16": float16, "camera_height": camera_height}
     dataset = ray.data.from_items(rows).map_batches(
         udf, fn_constructor_kwargs=options, batch_size=batch_size, concurrency=min(pool, len(rows)),
         num_cpus=cpus_per_actor)  # Ray Data restarts a dead actor and retries its tasks by default

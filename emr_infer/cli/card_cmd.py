@@ -1,6 +1,7 @@
 """``emr card``: the model card's accuracy numbers for an exported model, baselines beside them.
 
-Scores the model, zero flow, constant depth and DIS flow (:mod:`emr_infer.report.model_card`)
+Scores the model, the model at KITTI's camera height, zero flow, constant depth and DIS flow
+(:mod:`emr_infer.report.model_card`)
 on a held-out synthetic KITTI Scene Flow tree (given, or rendered into a temporary folder) and on the real
 KITTI samples (``--odometry-frames`` shortens the sequence-01 drift run); prints a table, and
 optionally writes the flat key set as JSON (``--json``) and the MODEL.md accuracy section as

@@ -136,7 +136,8 @@ def pixel_cap(option: int | None) -> int | None:
 
 def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camera, formats: tuple[str, ...],
          threads: int | None, providers: list[str] | None, shard_text: str,
-         max_pixels: int | None, depth: int, float16: bool = False) -> BatchSummary:
+         max_pixels: int | None, depth: int, float16: bool = False, camera_height: float | None = None
+         ) -> BatchSummary:
     """Run the pairs (:func:`emr_infer.runtime.batch.run_batch`) with a progress bar; returns
     its :class:`~emr_infer.runtime.batch.BatchSummary`."""
     from emr_infer import __version__
@@ -148,7 +149,7 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
     source = open_source(inputs)
     total = sum(shard.selects(i) for i in range(len(source)))
     predictor = Predictor(model, providers=providers, threads=threads, max_pixels=max_pixels,
-                          tuning=batch_tuning(total, depth))
+                          tuning=batch_tuning(total, depth), camera_height=camera_height)
     with pair_progress() as progress:
         task = progress.add_task("emr infer", total=total or None)
         return run_batch(source, output, predictor, intrinsics=camera.intrinsics, baseline=camera.baseline,
@@ -159,7 +160,7 @@ def _run(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camer
 
 def _run_ray(inputs: tuple[str, ...], output: Path, model: str | None, camera: Camera, formats: tuple[str, ...],
              providers: list[str] | None, shard_text: str, max_pixels: int | None, address: str | None, cpus: int,
-             fail_fast: bool, float16: bool = False) -> BatchSummary:
+             fail_fast: bool, float16: bool = False, camera_height: float | None = None) -> BatchSummary:
     """The same job on Ray (:func:`emr_infer.distributed.run_on_ray`), counted as :func:`_run` counts."""
     from emr_infer import __version__
     from emr_infer.distributed import run_on_ray
@@ -171,7 +172,7 @@ def _run_ray(inputs: tuple[str, ...], output: Path, model: str | None, camera: C
                           intrinsics=camera.intrinsics, baseline=camera.baseline, calib_size_wh=camera.size_wh,
                           shard=Shard.parse(shard_text), fail_fast=fail_fast, cpus_per_actor=cpus,
                           providers=providers, max_pixels=max_pixels, version=__version__, float16=float16,
-                          progress=progress)
+                          camera_height=camera_height, progress=progress)
     summary = BatchSummary()
     for row in rows:
         if row["status"] == "written":
@@ -181,6 +182,12 @@ def _run_ray(inputs: tuple[str, ...], output: Path, model: str | None, camera: C
         else:
             summary.failed.append(f"{row['pair_id']}: {row['error']}")
     return summary
+
+
+#: ``--camera-height`` of ``emr infer`` and ``emr odometry``.
+CAMERA_HEIGHT_HELP = ("Metres above the road of a level camera over a flat road (KITTI: 1.65): rescale each pair's "
+                      "depth, motion and scene flow so that the road at the bottom middle of frame 1 lies that far "
+                      "below the camera (default: the model's own scale).")
 
 
 @click.command("infer")
@@ -197,6 +204,7 @@ def _run_ray(inputs: tuple[str, ...], output: Path, model: str | None, camera: C
 @click.option("--float16", is_flag=True,
               help="Write the .npy arrays as float16: half the bytes, each value within 2^-11 (0.049 %) of "
                    "its float32, e.g. 4 cm at 80 m.")
+@click.option("--camera-height", type=float, help=CAMERA_HEIGHT_HELP)
 @click.option("--threads", type=int, help="onnxruntime intra-op threads (default: one per core).")
 @click.option("--providers", help="Execution providers in priority order, e.g. cuda,cpu (CPU is the fallback).")
 @click.option("--shard", "shard_text", default="0/1", show_default=True,
@@ -216,7 +224,8 @@ def _run_ray(inputs: tuple[str, ...], output: Path, model: str | None, camera: C
 @click.option("--fail-fast", is_flag=True,
               help="With --ray: stop at the first bad pair (default: report it, with its reason, and go on).")
 def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: str | None, calib: str | None,
-          baseline: float | None, format_text: str, float16: bool, threads: int | None, providers: str | None,
+          baseline: float | None, format_text: str, float16: bool, camera_height: float | None,
+          threads: int | None, providers: str | None,
           shard_text: str, max_pixels: int | None, prefetch: int, use_ray: bool, ray_address: str | None,
           ray_cpus: int, fail_fast: bool) -> None:
     """Predict depth, scene flow, optical flow, SE3 motion and rigidity for frame pairs.
@@ -225,8 +234,11 @@ def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: 
     of pairs ("first second [id]" per line) or a video. Results already complete are skipped.
     """
     from emr_infer.runtime.outputs import parse_formats
+    from emr_infer.runtime.predictor import resolve_camera_height
 
     formats = parse_formats(format_text)
+    if camera_height is not None:
+        resolve_camera_height(camera_height)
     camera = resolve_camera(intrinsics, calib, baseline)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers else None
     if (ray_address or fail_fast) and not use_ray:
@@ -234,10 +246,11 @@ def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: 
     with warnings_to_stderr():
         if use_ray:
             summary = _run_ray(inputs, output, model, camera, formats, provider_list, shard_text,
-                               pixel_cap(max_pixels), ray_address, ray_cpus, fail_fast, float16=float16)
+                               pixel_cap(max_pixels), ray_address, ray_cpus, fail_fast, float16=float16,
+                               camera_height=camera_height)
         else:
             summary = _run(inputs, output, model, camera, formats, threads, provider_list, shard_text,
-                           pixel_cap(max_pixels), prefetch, float16=float16)
+                           pixel_cap(max_pixels), prefetch, float16=float16, camera_height=camera_height)
     click.echo(f"emr: {summary.written} pair(s) written, {summary.skipped} already complete, in {output}")
     if summary.failed:
         for line in summary.failed:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import click
 
-from emr_infer.cli.infer_cmd import Camera, model_progress, resolve_camera, warnings_to_stderr
+from emr_infer.cli.infer_cmd import CAMERA_HEIGHT_HELP, Camera, model_progress, resolve_camera, warnings_to_stderr
 from emr_infer.errors import EmrError
 from emr_infer.kitti.calib import sequence_calib, sequence_camera
 
@@ -49,6 +49,7 @@ def _resolve(source: Path, camera: int | None, explicit: Camera, given: bool):
 @click.option("--baseline", type=float, help="Stereo baseline in metres (default: the calibration's, else 0.54).")
 @click.option("--camera", type=click.Choice(("2", "0")),
               help="[SEQ_DIR] image_2 (colour, the default when present) or image_0 (grey).")
+@click.option("--camera-height", type=float, help=CAMERA_HEIGHT_HELP)
 @click.option("--threads", type=click.IntRange(min=0), help="onnxruntime intra-op threads (default: one per core).")
 @click.option("--providers", help="Execution providers in priority order, e.g. cuda,cpu (CPU is the fallback).")
 @click.option("--ray", "use_ray", is_flag=True,
@@ -57,13 +58,16 @@ def _resolve(source: Path, camera: int | None, explicit: Camera, given: bool):
 @click.option("--ray-cpus", type=click.IntRange(min=1), default=1, show_default=True,
               help="CPUs (onnxruntime threads) of each --ray actor.")
 def odometry(source: Path, output: Path, model: str | None, intrinsics: str | None, calib: str | None,
-             baseline: float | None, camera: str | None, threads: int | None, providers: str | None,
+             baseline: float | None, camera: str | None, camera_height: float | None, threads: int | None,
+             providers: str | None,
              use_ray: bool, ray_address: str | None, ray_cpus: int) -> None:
     """Estimate the camera trajectory of a frame sequence and write it as a KITTI pose file."""
     from emr_infer.report.evaluate_model import sequence_trajectory
     from emr_infer.kitti.poses import write_poses
-    from emr_infer.runtime.predictor import Predictor
+    from emr_infer.runtime.predictor import Predictor, resolve_camera_height
 
+    if camera_height is not None:
+        resolve_camera_height(camera_height)
     if not source.exists():
         raise EmrError(f"input not found: {source}")
     explicit = resolve_camera(intrinsics, calib, baseline)
@@ -74,13 +78,13 @@ def odometry(source: Path, output: Path, model: str | None, intrinsics: str | No
         raise EmrError("--ray-address goes with --ray")
     if use_ray:
         poses = _ray_trajectory(frames_path, None if model in (None, "default") else model, cam, provider_list,
-                                ray_address, ray_cpus)
+                                ray_address, ray_cpus, camera_height)
         write_poses(output, poses)
         click.echo(f"emr: {len(poses)} poses ({len(poses) - 1} pairs) written to {output}")
         return
     with warnings_to_stderr():
         predictor = Predictor(None if model in (None, "default") else model, providers=provider_list,
-                              threads=threads)
+                              threads=threads, camera_height=camera_height)
         with model_progress("emr odometry") as progress:
             poses = sequence_trajectory(predictor, _checked(frames.pairs(), cam), cam.intrinsics, cam.baseline,
                                         grey=grey, total=len(frames), progress=progress)
@@ -89,7 +93,7 @@ def odometry(source: Path, output: Path, model: str | None, intrinsics: str | No
 
 
 def _ray_trajectory(frames: Path, model: str | None, cam: Camera, providers: list[str] | None,
-                    address: str | None, cpus: int):
+                    address: str | None, cpus: int, camera_height: float | None = None):
     """Poses chained here, in pair order, from the T_ego computed on Ray (nothing written there)."""
     import numpy as np
 
@@ -99,7 +103,7 @@ def _ray_trajectory(frames: Path, model: str | None, cam: Camera, providers: lis
     with model_progress("emr odometry --ray") as progress:
         rows = run_on_ray([frames], None, model=model, address=address, intrinsics=cam.intrinsics,
                           baseline=cam.baseline, calib_size_wh=cam.size_wh, cpus_per_actor=cpus, providers=providers,
-                          progress=progress)
+                          camera_height=camera_height, progress=progress)
     failed = [f"{row['pair_id']}: {row['error']}" for row in rows if row["status"] == "failed"]
     if failed:
         raise EmrError(f"{len(failed)} pair(s) failed, so the trajectory has a gap: {'; '.join(failed)}")

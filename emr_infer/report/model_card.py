@@ -1,6 +1,6 @@
 """The measured accuracy of an exported model, with baselines beside it (MODEL.md's numbers).
 
-Four predictors are scored with the same metric code on the same data:
+Five predictors are scored with the same metric code on the same data:
 
 - ``model``: the ONNX model through :class:`~emr_infer.runtime.predictor.Predictor`.
 - ``zero_flow``: flow = 0 everywhere and T_ego = identity (nothing moves).
@@ -11,6 +11,11 @@ Four predictors are scored with the same metric code on the same data:
 - ``dis_flow``: OpenCV's DIS optical flow (``DISOPTICAL_FLOW_PRESET_MEDIUM``) on the grey
   frames at full resolution, the classical method a user would reach for instead (Fl and EPE
   only: it makes no depth or ego-motion).
+- ``model_rig``: the same model with the metric scale of KITTI's known camera height
+  (``Predictor(camera_height=1.65)``: each pair rescaled so that the road at the bottom middle
+  of frame 1 lies 1.65 m below the camera), on the real depth and ego-motion sets (000046,
+  odometry 00 and 01; the flow does not change with the scale). It uses one fact about the
+  rig that the model alone does not: a user with a mounted camera has it too.
 
 The sets (the ``<set>`` part of the keys) are scored by :mod:`emr_infer.report.card_sets`
 (their definitions are there), with the rules of :mod:`emr_infer.report.card_scores`.
@@ -25,7 +30,8 @@ scale is defined, ``drift_scaled_m``, ``drift_scaled_pct``, ``scale``. Only the 
 predictor makes are present (zero_flow has no D1, constant_depth no ego-motion, dis_flow
 only Fl and EPE). Counts:
 ``synthetic.pairs``, ``synthetic.constant_depth_m``, ``kitti_000046.constant_depth_m``,
-``kitti_odom01.pairs``, ``kitti_odom01.path_length_m``.
+``kitti_odom01.pairs``, ``kitti_odom01.path_length_m``. ``model_rig`` has the model's keys of
+``kitti_000046``, ``kitti_odom00`` and ``kitti_odom01``.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from emr_infer.conventions import KITTI_CAMERA_HEIGHT
 from emr_infer.metrics.sceneflow import METRICS, REGIONS
 from emr_infer.report.card_sets import (DRIFT_FRAMES, ODOMETRY_FRAMES, SYNTH_COUNT, SYNTH_SEED,
                                         SYNTH_SIZE, evaluate_real_disparity, evaluate_real_drift,
@@ -44,9 +51,9 @@ from emr_infer.report.card_sets import (DRIFT_FRAMES, ODOMETRY_FRAMES, SYNTH_COU
 from emr_infer.runtime.predictor import Predictor
 from emr_infer.synth.layouts import write_scene_flow_tree
 
-PREDICTORS = ("model", "zero_flow", "constant_depth", "dis_flow")
+PREDICTORS = ("model", "model_rig", "zero_flow", "constant_depth", "dis_flow")
 #: Column titles of the predictors in the card's tables.
-PREDICTOR_TITLES = ("model", "zero flow", "constant depth", "DIS flow")
+PREDICTOR_TITLES = ("model", f"model, road at {KITTI_CAMERA_HEIGHT:g} m", "zero flow", "constant depth", "DIS flow")
 FLOW_GT_NOTE = "000000 flow GT type (noc or occ) is unknown: the source does not say"
 
 
@@ -104,11 +111,23 @@ def build_card(model: str | os.PathLike, *, synthetic_tree: str | os.PathLike | 
             metrics.update(evaluate(predictor, samples))
         progress(f"KITTI odometry 01, {drift_frames} frames")
         metrics.update(evaluate_real_drift(predictor, samples, drift_frames))
+        progress(f"the real depth and ego-motion sets again, road at {KITTI_CAMERA_HEIGHT:g} m")
+        metrics.update(_rig_scaled(model, threads, samples, drift_frames))
         notes.append(FLOW_GT_NOTE)
         notes.append("000046: the samples hold no frame 11, so the model sees frame 10 twice")
     if "synthetic.model.t_err_pct_mean" not in metrics:
         notes.append("synthetic tree has no emr_exact/ ground truth: no synthetic ego-motion error")
     return CardResult(str(model), predictor.info.sha256, metrics, tuple(notes))
+
+
+def _rig_scaled(model: str | os.PathLike, threads: int | None, samples: Path, drift_frames: int
+                ) -> dict[str, float]:
+    """The model's keys of the real depth and ego-motion sets at KITTI's camera height, as ``model_rig``."""
+    rig = Predictor(model, threads=threads, camera_height=KITTI_CAMERA_HEIGHT)
+    rig.wait_optimised()
+    metrics = {**evaluate_real_disparity(rig, samples), **evaluate_real_odometry(rig, samples),
+               **evaluate_real_drift(rig, samples, drift_frames)}
+    return {key.replace(".model.", ".model_rig.", 1): value for key, value in metrics.items() if ".model." in key}
 
 
 DRIFT_TITLE = "KITTI odometry 01 (grey image_0)"
@@ -156,7 +175,9 @@ def to_markdown(result: CardResult) -> str:
              f"Model `{Path(result.model).name}` (sha256 `{result.model_sha256[:16]}...`), scored by `emr card`. "
              "Baselines, same metric code and data: *zero flow* (flow 0, T_ego identity), *constant depth* "
              "(one depth for all pixels: the median GT depth of the set; static, zero flow for D2/SF) and "
-             "*DIS flow* (OpenCV's DIS optical flow, medium preset, on the grey frames)."]
+             "*DIS flow* (OpenCV's DIS optical flow, medium preset, on the grey frames). "
+             f"*model, road at {KITTI_CAMERA_HEIGHT:g} m*: the model with the metric scale of KITTI's known "
+             "camera height (`--camera-height`), on the real depth and ego-motion sets."]
     if pairs is not None:
         lines.append(f"Synthetic: {int(pairs)} held-out pairs of a KITTI Scene Flow 2015 tree (occ GT); "
                      f"constant depth {result.metrics['synthetic.constant_depth_m']:.2f} m.")

@@ -130,7 +130,7 @@ class PairWriter:
                            f"{','.join(self.formats)}; remove it or choose another -o")
         given_k = None if task.intrinsics is None else task.intrinsics.as_array().tolist()
         fingerprint = input_fingerprint(spec.first, spec.second, given_k, task.baseline, self.predictor.info.sha256,
-                                        self.float16)
+                                        self.float16, self.predictor.camera_height)
         job = _Job(task, dest, fingerprint, record is not None)
         if state == "complete" and is_current(record, fingerprint):
             return job

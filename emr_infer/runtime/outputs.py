@@ -19,7 +19,8 @@ A result is a folder. Which files it holds depends on the ``--format`` groups
   (:func:`emr_infer.report.visualize.write_ply`, vertex properties ``sx sy sz``).
 
 Every result also holds ``ego_motion.json`` (``T_ego`` 4x4 and its twist ``[tau, phi]``) and,
-written last, ``emr_result.json`` (inputs, model, intrinsics, formats and file list). All maps
+written last, ``emr_result.json`` (inputs, model, intrinsics, formats and file list; with a
+camera height, that height and the scale it gave). All maps
 are at the frames' resolution.
 
 Atomicity: a new result is built in a hidden sibling ``.NAME.partial-HOST-PID-HEX`` that is
@@ -171,17 +172,23 @@ def _frame_stamp(label: str) -> dict[str, object]:
 
 
 def input_fingerprint(frame1: str, frame2: str, intrinsics: Sequence[float] | None,
-                      baseline: float | None, model_sha256: str, float16: bool = False) -> dict[str, object]:
+                      baseline: float | None, model_sha256: str, float16: bool = False,
+                      camera_height: float | None = None) -> dict[str, object]:
     """What a result answers: the frames (path, size, mtime), the intrinsics and baseline as
-    the options gave them (None = derived from the frames), the model's hash, and
-    ``"npy_dtype": "float16"`` when the arrays are float16 (float32 results carry no such key,
-    so their fingerprints are those of earlier versions). The output groups are not part of
-    it: :func:`result_state` says whether a result holds them all."""
+    the options gave them (None = derived from the frames), the model's hash,
+    ``"npy_dtype": "float16"`` when the arrays are float16 and ``"camera_height"`` when the
+    outputs were rescaled to one (results without either carry no such key, so their
+    fingerprints are those of earlier versions). The output groups are not part of it:
+    :func:`result_state` says whether a result holds them all."""
     stamp = {"frame1": _frame_stamp(frame1), "frame2": _frame_stamp(frame2),
              "intrinsics": None if intrinsics is None else [float(v) for v in intrinsics],
              "baseline": None if baseline is None else float(baseline),
              "model_sha256": model_sha256}
-    return {**stamp, "npy_dtype": "float16"} if float16 else stamp
+    if float16:
+        stamp["npy_dtype"] = "float16"
+    if camera_height is not None:
+        stamp["camera_height"] = float(camera_height)
+    return stamp
 
 
 def is_current(record: Mapping[str, object] | None, fingerprint: Mapping[str, object]) -> bool:
@@ -214,6 +221,8 @@ def _write_all(folder: Path, prediction: Prediction, image1: np.ndarray, formats
               "files": names + [EGO_MOTION, MARKER],
               "image_size": list(prediction.image_size), "model_size": list(prediction.model_size),
               "intrinsics": prediction.intrinsics.as_array().tolist(), "baseline": prediction.baseline}
+    if prediction.camera_height is not None:
+        record.update(camera_height=prediction.camera_height, scale=prediction.scale)
     (folder / MARKER).write_text(json.dumps(record, indent=2))
 
 

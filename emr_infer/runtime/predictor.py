@@ -13,7 +13,7 @@ import functools
 import os
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +22,7 @@ from emr_infer.contract import OUTPUT_NAMES, OUTPUTS
 from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.errors import EmrError
 from emr_infer.geometry.camera import Intrinsics
+from emr_infer.geometry.road import road_height
 from emr_infer.runtime.images import load_image
 from emr_infer.runtime.resize import resize_image, resize_outputs, resize_se3_field, resize_twist
 from emr_infer.runtime.session import ModelInfo, file_sha256, open_session, read_model_info, resolve_providers
@@ -70,6 +71,11 @@ class Prediction:
         intrinsics: the intrinsics used, at the frames' resolution.
         baseline: the stereo baseline used, metres.
         model_size: the model's input size (W, H).
+        camera_height: metres, when the metric outputs were rescaled so that the road lies
+            this far below the camera (:meth:`Predictor` ``camera_height``); None: the model's
+            own scale.
+        scale: the factor the metric outputs (depths, translations, scene flow) were
+            multiplied by (disparities divided by); 1 with the model's own scale.
     """
 
     depth1: np.ndarray
@@ -85,6 +91,8 @@ class Prediction:
     intrinsics: Intrinsics
     baseline: float
     model_size: tuple[int, int]
+    camera_height: float | None = None
+    scale: float = 1.0
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -103,6 +111,32 @@ class Prediction:
         """(H, W, 4, 4) float32 transforms camera-1 -> camera-2 coordinates per frame-1 pixel,
         Exp(bilinear(Log T)) of ``se3_model`` (64 bytes a pixel: read it only when needed)."""
         return resize_se3_field(self.se3_model, self.image_size)
+
+    def rescaled(self, factor: float, camera_height: float | None = None) -> Prediction:
+        """The same scene ``factor`` times larger: depths, translations, depth change and scene
+        flow times ``factor``, disparities divided by it; flow and rigidity unchanged (a
+        scene scaled with its motion projects to the same flow). ``scale`` multiplies."""
+        s = np.float32(factor)
+        se3 = self.se3_model.copy()
+        se3[..., :3, 3] *= s
+        ego = self.ego_motion.copy()
+        ego[:3, 3] *= s
+        return replace(self, depth1=self.depth1 * s, depth2=self.depth2 * s, disparity1=self.disparity1 / s,
+                       disparity2=self.disparity2 / s, se3_model=se3, ego_motion=ego,
+                       depth_change=self.depth_change * s, scene_flow=self.scene_flow * s,
+                       camera_height=camera_height, scale=self.scale * float(factor))
+
+    def at_camera_height(self, height: float) -> Prediction:
+        """Rescaled (:meth:`rescaled`) so that the road in the bottom middle of frame 1 lies
+        ``height`` metres below the camera (:func:`emr_infer.geometry.road.road_height`): the
+        metric scale of a level camera mounted at a known height over a flat road.
+
+        Raises:
+            EmrError: a height that is not a positive finite number, or no road region
+                (:func:`~emr_infer.geometry.road.road_height`).
+        """
+        height = resolve_camera_height(height)
+        return self.rescaled(height / road_height(self.depth1, self.intrinsics), camera_height=height)
 
 
 @dataclass(frozen=True, eq=False)
@@ -188,16 +222,28 @@ MAX_FOCAL_PER_PIXEL = 1000
 MAX_BASELINE = 100.0
 
 
+#: Largest camera height accepted, metres (a mast or a building's roof; beyond, a unit mistake).
+MAX_CAMERA_HEIGHT = 100.0
+
+
+def _metres(value: float, name: str, limit: float) -> float:
+    """``value`` as a float: finite, > 0 and at most ``limit`` metres (EmrError naming ``name``)."""
+    metres = float(value)
+    if not np.isfinite(metres) or metres <= 0:
+        raise EmrError(f"{name} must be a positive number of metres, got {value}")
+    if metres > limit:
+        raise EmrError(f"{name} {value} m is beyond {limit:g} m; give it in metres")
+    return metres
+
+
+def resolve_camera_height(height: float) -> float:
+    """A camera height above the road in metres: finite, > 0 and at most :data:`MAX_CAMERA_HEIGHT`."""
+    return _metres(height, "camera height", MAX_CAMERA_HEIGHT)
+
+
 def resolve_baseline(baseline: float | None) -> float:
     """The baseline in metres: the given one (finite, > 0) or KITTI's 0.54 m."""
-    if baseline is None:
-        return KITTI_BASELINE
-    value = float(baseline)
-    if not np.isfinite(value) or value <= 0:
-        raise EmrError(f"baseline must be a positive number of metres, got {baseline}")
-    if value > MAX_BASELINE:
-        raise EmrError(f"baseline {baseline} m is beyond {MAX_BASELINE:g} m; give it in metres")
-    return value
+    return KITTI_BASELINE if baseline is None else _metres(baseline, "baseline", MAX_BASELINE)
 
 
 def check_frames(image1: np.ndarray, image2: np.ndarray, max_pixels: int | None = MAX_PIXELS
@@ -278,6 +324,10 @@ class Predictor:
             None: no cap).
         tuning: execution mode, allocators and optimisation level of the session
             (:mod:`emr_infer.runtime.tuning`; speed only, the outputs to float rounding).
+        camera_height: metres above the road of a level camera over a flat road (KITTI's
+            rig: 1.65); each prediction is then rescaled so that the road in the bottom middle
+            of frame 1 lies that far below the camera (:meth:`Prediction.at_camera_height`),
+            instead of keeping the depth network's own metric scale. None: the model's scale.
 
     A Predictor pickles as its model path and options (for worker processes): unpickling opens
     a new session of the same file, and refuses (EmrError) if the file changed since.
@@ -285,7 +335,8 @@ class Predictor:
 
     def __init__(self, model: str | os.PathLike | None = None, providers: Sequence[str] | None = None,
                  threads: int | None = None, max_pixels: int | None = MAX_PIXELS,
-                 tuning: SessionTuning = DEFAULT_TUNING):
+                 tuning: SessionTuning = DEFAULT_TUNING, camera_height: float | None = None):
+        self.camera_height = None if camera_height is None else resolve_camera_height(camera_height)
         if max_pixels is not None and max_pixels < MIN_IMAGE_WH[0] * MIN_IMAGE_WH[1]:
             raise EmrError(f"max_pixels must be at least {MIN_IMAGE_WH[0] * MIN_IMAGE_WH[1]} "
                            f"(the smallest frame), got {max_pixels}")
@@ -299,11 +350,13 @@ class Predictor:
     def __getstate__(self) -> dict[str, object]:
         providers, threads, tuning = self._options
         return {"path": str(self.info.path), "sha256": self.info.sha256, "providers": providers,
-                "threads": threads, "max_pixels": self.max_pixels, "tuning": tuning}
+                "threads": threads, "max_pixels": self.max_pixels, "tuning": tuning,
+                "camera_height": self.camera_height}
 
     def __setstate__(self, state: dict[str, object]) -> None:
         self.__init__(state["path"], state["providers"], state["threads"],
-                      state.get("max_pixels", MAX_PIXELS), state.get("tuning", DEFAULT_TUNING))
+                      state.get("max_pixels", MAX_PIXELS), state.get("tuning", DEFAULT_TUNING),
+                      state.get("camera_height"))
         if self.info.sha256 != state["sha256"]:
             raise EmrError(f"model {state['path']} changed since this Predictor was pickled "
                            f"(sha256 {state['sha256'][:12]}... -> {self.info.sha256[:12]}...)")
@@ -364,10 +417,14 @@ class Predictor:
             prepared.size_wh, self.model_size), prepared.baseline)
 
     def finish(self, prepared: PreparedPair, raw: dict[str, np.ndarray]) -> Prediction:
-        """The last stage: the outputs of :meth:`run_prepared` at the frames' size."""
+        """The last stage: the outputs of :meth:`run_prepared` at the frames' size (rescaled to
+        ``camera_height`` when the Predictor has one)."""
         outputs = resize_outputs({k: v for k, v in raw.items() if k != "se3_field"}, prepared.size_wh)
-        return Prediction(**outputs, se3_model=raw["se3_field"], intrinsics=prepared.intrinsics,
-                          baseline=prepared.baseline, model_size=self.model_size)
+        prediction = Prediction(**outputs, se3_model=raw["se3_field"], intrinsics=prepared.intrinsics,
+                                baseline=prepared.baseline, model_size=self.model_size)
+        if self.camera_height is not None:
+            return prediction.at_camera_height(self.camera_height)
+        return prediction
 
     def predict(self, image1: str | os.PathLike | np.ndarray, image2: str | os.PathLike | np.ndarray,
                 intrinsics: IntrinsicsLike | None = None, baseline: float | None = None) -> Prediction:
@@ -385,7 +442,8 @@ class Predictor:
 
         Raises:
             EmrError: unreadable frames, frames of different sizes, frames smaller than
-                :data:`MIN_IMAGE_WH` or larger than ``max_pixels``, or bad intrinsics or baseline.
+                :data:`MIN_IMAGE_WH` or larger than ``max_pixels``, bad intrinsics or baseline,
+                or with ``camera_height`` no road region below the principal point.
         """
         prepared = self.prepare(image1, image2, intrinsics, baseline)
         return self.finish(prepared, self.run_prepared(prepared))

@@ -169,6 +169,22 @@ def test_real_disparity_by_hand(predictor, disparity_000046):
         _d1(disp, valid, FX_1242 / DEPTH_PER_BASELINE), abs=1e-3)
 
 
+def test_real_disparity_at_the_rig_height(fixture_model, disparity_000046):
+    from emr_infer.geometry.road import road_height
+    from emr_infer.kitti.calib import raw_calib_for_width
+    from emr_infer.runtime.predictor import Predictor
+
+    disp, valid = disparity_000046
+    rig = Predictor(fixture_model, threads=1, camera_height=1.65)
+    # the fixture's constant depth 20 B, rescaled so that the road lies 1.65 m below the camera
+    camera = raw_calib_for_width(disp.shape[1]).intrinsics(2)
+    scale = 1.65 / road_height(np.full(disp.shape, DEPTH_PER_BASELINE * B), camera)
+    assert 0.2 < scale < 0.9
+    metrics = evaluate_real_disparity(rig, SAMPLES)
+    assert metrics["kitti_000046.model.D1-all"] == pytest.approx(
+        _d1(disp, valid, FX_1242 / (DEPTH_PER_BASELINE * scale)), abs=1e-3)
+
+
 @pytest.fixture(scope="module")
 def odometry(predictor):
     return evaluate_real_odometry(predictor, SAMPLES)
@@ -281,9 +297,9 @@ def test_markdown_has_a_row_per_metric():
     metrics = {"synthetic.pairs": 2.0, "synthetic.constant_depth_m": 12.5, "synthetic.model.D1-all": 12.345,
                "synthetic.constant_depth.D1-all": 60.0, "kitti_000000.zero_flow.Fl-all": 96.5025}
     text = to_markdown(CardResult("m.onnx", "ab" * 32, metrics, ("a caveat",)))
-    assert "| metric | model | zero flow | constant depth | DIS flow |" in text
-    assert "| D1-all % | 12.35 | - | 60.00 | - |" in text
-    assert "| Fl-all % | - | 96.50 | - | - |" in text
+    assert "| metric | model | model, road at 1.65 m | zero flow | constant depth | DIS flow |" in text
+    assert "| D1-all % | 12.35 | - | - | 60.00 | - |" in text
+    assert "| Fl-all % | - | - | 96.50 | - | - |" in text
     assert "- a caveat" in text and "2 held-out pairs" in text and "D2-all" not in text
 
 
@@ -292,8 +308,8 @@ def test_markdown_odometry_01_rows():
                "kitti_odom01.zero_flow.drift_m": 44.7209, "kitti_odom01.model.scale": 0.9}
     text = to_markdown(CardResult("m.onnx", "ab" * 32, metrics))
     assert "### KITTI odometry 01" in text and "50 consecutive pairs" in text and "51.76 m" in text
-    assert "| end drift m (no alignment) | 7.50 | 44.72 | - | - |" in text
-    assert "| least-squares scale | 0.90 | - | - | - |" in text
+    assert "| end drift m (no alignment) | 7.50 | - | 44.72 | - | - |" in text
+    assert "| least-squares scale | 0.90 | - | - | - | - |" in text
 
 
 def _card(*args):
@@ -310,6 +326,9 @@ def test_cli_json_keys_and_table(tmp_path, fixture_model, tree):
             "kitti_000046.constant_depth.D1-all", "kitti_odom00.model.t_err_pct_mean", "kitti_odom01.model.drift_m",
             "kitti_odom01.model.drift_scaled_pct", "kitti_odom01.zero_flow.drift_pct"} <= data.keys()
     assert data["kitti_odom01.pairs"] == 2
+    rig = {k for k in data if ".model_rig." in k}
+    assert {"kitti_000046.model_rig.D1-all", "kitti_odom00.model_rig.t_err_pct_mean",
+            "kitti_odom01.model_rig.drift_m"} <= rig and all(k.split(".")[0] != "synthetic" for k in rig)
     assert all(k.split(".")[1] in PREDICTORS for k in data if k.count(".") == 2)
     assert "unknown" in " ".join(data["notes"]) and "Fl-all" in result.stdout
     assert "### KITTI odometry 00" in (tmp_path / "card.md").read_text()

@@ -13,6 +13,8 @@ from click.testing import CliRunner
 from emr_infer.cli import main
 from emr_infer.cli.infer_cmd import read_camera_file
 from emr_infer.errors import EmrError
+from emr_infer.geometry.camera import Intrinsics
+from emr_infer.geometry.road import road_height
 from emr_infer.runtime.outputs import DEFAULT_FORMATS, expected_files
 
 from tests.emr_infer.conftest import build_fixture_model
@@ -63,6 +65,7 @@ def test_a_complete_result_is_skipped(tmp_path, pair, fixture_model):
     lambda t, p: (list(p), ["--intrinsics", "116,116,99.5,39.5"]),      # other intrinsics
     lambda t, p: (list(p), ["--baseline", "0.3"]),                      # another baseline
     lambda t, p: (list(p), ["--format", "npz,kitti"]),                  # more output groups
+    lambda t, p: (list(p), ["--camera-height", "1.65"]),                # rescaled to a camera height
 ])
 def test_a_result_of_other_inputs_is_recomputed_not_kept(tmp_path, pair, fixture_model, change):
     out = tmp_path / "out"
@@ -80,6 +83,31 @@ def test_a_result_of_other_inputs_is_recomputed_not_kept(tmp_path, pair, fixture
     assert "0 pair(s) written, 1 already complete" in again.output
     fewer = _infer(*frames, "-o", out, "--model", fixture_model, *options[:-2], "--format", "npz")
     assert "0 pair(s) written, 1 already complete" in fewer.output  # a subset of what it holds
+
+
+def test_camera_height_rescales_the_written_result(tmp_path, pair, fixture_model):
+    plain, rig = tmp_path / "plain", tmp_path / "rig"
+    common = ("--model", fixture_model, "--threads", "1", "--intrinsics", "116,116,99.5,39.5", "--format", "npz")
+    assert _infer(*pair, "-o", plain, *common).exit_code == 0
+    result = _infer(*pair, "-o", rig, *common, "--camera-height", "1.2")
+    assert result.exit_code == 0, result.output
+    record = json.loads((rig / "emr_result.json").read_text())
+    # the fixture's constant depth 20 x 0.54 m (road_height's own numbers: tests/emr_infer/geometry)
+    expected = 1.2 / road_height(np.full((80, 200), 20 * 0.54), Intrinsics(116, 116, 99.5, 39.5))
+    assert record["camera_height"] == 1.2 and record["scale"] == pytest.approx(expected, rel=1e-5)
+    assert record["inputs"]["camera_height"] == 1.2 and "camera_height" not in json.loads(
+        (plain / "emr_result.json").read_text())["inputs"]
+    np.testing.assert_allclose(np.load(rig / "depth1.npy"), expected * np.load(plain / "depth1.npy"), rtol=1e-5)
+    np.testing.assert_allclose(np.load(rig / "scene_flow.npy"), expected * np.load(plain / "scene_flow.npy"),
+                               rtol=1e-5)
+    np.testing.assert_allclose(np.load(rig / "rigidity.npy"), np.load(plain / "rigidity.npy"))
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "500"])
+def test_a_bad_camera_height_is_one_line_and_writes_nothing(tmp_path, pair, fixture_model, value):
+    result = _infer(*pair, "-o", tmp_path / "out", "--model", fixture_model, "--camera-height", value)
+    assert result.exit_code == 2 and "camera height" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
 
 
 def test_a_failed_recompute_keeps_the_old_result(tmp_path, pair, fixture_model, monkeypatch):

@@ -40,6 +40,28 @@ def test_sequence_folder_to_kitti_pose_file(tmp_path, sequence, fixture_model):
     assert len(out.read_text().splitlines()) == 4 and len(out.read_text().split("\n")[0].split()) == 12
 
 
+def test_camera_height_scales_the_trajectory(tmp_path, sequence, fixture_model):
+    from emr_infer.geometry.road import road_height
+    from emr_infer.kitti.calib import sequence_calib
+
+    out = tmp_path / "poses.txt"
+    result = run(sequence, "--model", fixture_model, "--threads", "1", "--camera-height", "1.65", "-o", out)
+    assert result.exit_code == 0, result.output
+    K, baseline = sequence_calib(sequence, 2)
+    width, height = cv2_size(sequence / "image_2" / "000000.png")
+    scale = 1.65 / road_height(np.full((height, width), 20.0 * baseline), K)  # the fixture's depth is 20 B
+    expected = expected_poses(4)
+    expected[:, :3, 3] *= scale
+    np.testing.assert_allclose(read_poses(out), expected, atol=1e-5)
+
+
+def cv2_size(path):
+    import cv2
+
+    image = cv2.imread(str(path))
+    return image.shape[1], image.shape[0]
+
+
 def test_grey_sequence_reads_image_0_without_warning(tmp_path, fixture_model):
     folder = write_odometry_sequence(tmp_path / "odometry", "01", 3, camera=0)
     result = run(folder, "--model", fixture_model, "-o", tmp_path / "p.txt")
