@@ -246,7 +246,8 @@ def run_on_ray(inputs: Sequence[str | os.PathLike], output: str | os.PathLike | 
                cpus_per_actor: int = 1, actors: int | None = None, batch_size: int = 4,
                providers: Sequence[str] | None = None, max_pixels: int | None = MAX_PIXELS,
                version: str = __version__, float16: bool = False, camera_height: float | None = None,
-               udf: type = PairPredictor, progress: Callable[[int, int], None] = lambda done, total: None) -> list[dict[str, object]]:
+               udf: type = PairPredictor,
+               progress: Callable[[int, int], None] = lambda done, total: None) -> list[dict[str, object]]:
     """Run a job on Ray (module docstring); returns one row per pair in pair order.
 
     Args:

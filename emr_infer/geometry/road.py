@@ -4,8 +4,8 @@ A monocular depth network's scale on frames unlike its training frames is the le
 thing it predicts. A camera mounted at a known height over a road (KITTI's: 1.65 m) fixes it:
 a road point at image row v with depth Z lies ``Y = (v - cy) Z / fy`` below the camera (camera Y
 points down), and for a level camera over a flat road Y is the camera height. The estimate is
-the training term's (``models_src.losses.height``, whose tests use this function as the
-oracle): over the bottom ``rows`` fraction of the rows and the middle ``cols`` fraction of the
+the training term's (``models_src.losses.height``; a test holds the two to each other): over
+the bottom ``rows`` fraction of the rows and the middle ``cols`` fraction of the
 columns, the pixels below the principal point with a positive finite depth, the mean of the
 middle half of the sorted ``log Y`` (a car or kerb in the region moves it little), exponentiated.
 """
