@@ -25,9 +25,9 @@ PAIR = (SAMPLES / "000000_10.png", SAMPLES / "000000_11.png")
 GOLDEN = Path(__file__).with_name("golden_bundled_000000.npz")
 ROOT = Path(__file__).resolve().parents[3]
 #: The torch weights the bundled model was exported from (see MODEL.md): the compact_v2 run's
-#: packed checkpoint at the end of run r17 (step 3625), which later periods replace in the tree,
+#: packed checkpoint at the end of run r20 (step 3300), which later periods replace in the tree,
 #: so read from the commit that holds it.
-WEIGHTS_COMMIT, WEIGHTS_PATH = "fc0453042432", "docs/training/compact_v2/last.pt"
+WEIGHTS_COMMIT, WEIGHTS_PATH = "30b4ecaee293", "docs/training/compact_v2/last.pt"
 
 #: Model-size outputs kept in the golden file.
 KEPT = ("depth1", "disparity2", "flow", "rigidity", "depth_change", "ego_motion")
