@@ -35,7 +35,7 @@ RECIPES: dict[str, dict[str, Any]] = {
     "fast": {"iters": 4, "loss": {"stage2_teacher": False}},
 }
 #: Options a resumed run may set (everything else comes from the checkpoint).
-RESUME_OPTIONS = {"out", "resume", "max_steps", "time_limit", "pack_to", "quiet"}
+RESUME_OPTIONS = {"out", "resume", "max_steps", "cycle_steps", "time_limit", "pack_to", "quiet"}
 #: Data paths a resumed run may move: the same data at another place (another machine),
 #: checked against the checkpoint's sample counts.
 RESUME_PATHS = {"data": "raw_root", "split": "split", "real_frames": "real_frames"}
@@ -202,8 +202,8 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
                        and name not in RESUME_OPTIONS | RESUME_PATHS.keys())
         if given:
             raise EmrError(f"--resume continues the stored config; it cannot change {given} "
-                           f"(only --max-steps, --time-limit, --pack-to and where the data "
-                           f"lie: --data, --split, --real-frames)")
+                           f"(only --max-steps, a longer --cycle-steps, --time-limit, --pack-to "
+                           f"and where the data lie: --data, --split, --real-frames)")
         return
     occupied = out.exists() and (not out.is_dir() or any(out.iterdir()))
     if occupied and int(os.environ.get("RANK", "0")) == 0:
@@ -243,7 +243,8 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
 @click.option("--cycle-steps", type=click.IntRange(min=2),
               help="One-cycle schedule (RAFT's): the rate warms up linearly to the stage's rate "
                    "over --warmup of these steps, falls linearly to about 0 at the last, and the "
-                   "run ends there (default: the paper's step schedule).")
+                   "run ends there (default: the paper's step schedule). With --resume: a "
+                   "longer cycle for the run, its rate on the longer cycle's line from then on.")
 @click.option("--warmup", type=click.FloatRange(0, 1, max_open=True),
               help="Warm-up fraction of --cycle-steps (0.05).")
 @click.option("--grad-clip", type=click.FloatRange(min=0, min_open=True),
@@ -312,7 +313,8 @@ def train_cmd(ctx: click.Context, **options: Any) -> None:
     if "real_frames" in moved:
         moved["real_frames"] = tuple(moved["real_frames"])
     result = train(config, out, resume=resume, init=options["init"],
-                   max_steps=options["max_steps"] if resume else None, time_limit=limit,
+                   max_steps=options["max_steps"] if resume else None,
+                   cycle_steps=options["cycle_steps"] if resume else None, time_limit=limit,
                    pack_to=options["pack_to"], data_paths=moved or None,
                    progress=not options["quiet"])
     loss = result.last_record.get("loss")

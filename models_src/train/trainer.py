@@ -42,8 +42,8 @@ from emr_infer.errors import EmrError
 from models_src.build import build_model
 from models_src.checkpoint import load_checkpoint, save_checkpoint
 from models_src.config import to_dict as model_to_dict
-from models_src.train.config import (TrainConfig, cycle_factor, learning_rate, stage_plan,
-                                     step_limit, to_dict)
+from models_src.train.config import (ScheduleConfig, TrainConfig, cycle_factor, learning_rate,
+                                     stage_plan, step_limit, to_dict)
 from models_src.train.data import (batches_per_epoch, build_dataset, describe, make_loader,
                                    sampler_for, set_epoch, targets_stage)
 from models_src.train.log import LOG_NAME, JsonlLog, ProgressBar, drop_after
@@ -146,6 +146,10 @@ class Trainer:
         resume: continue from ``out_dir/last.pt``.
         init: checkpoint whose weights start a fresh run (e.g. stage 1's for stage 2).
         max_steps: override of ``schedule.max_steps`` (also on resume).
+        cycle_steps: on resume, a longer one cycle (at least the stored ``cycle_steps``): the
+            run goes on to that step, its rate from the resumed step on that of the longer
+            cycle (:func:`cycle_factor` of the step; a run resumed past the stored cycle's
+            warm-up sees a small step up in the rate, its line now falling to the new end).
         time_limit: stop after this many seconds of wall clock from the start of :meth:`run`.
         pack_to: also write a packed copy of ``last.pt`` here at every checkpoint (the copy a
             run keeps in a repository; see :mod:`models_src.train.state`).
@@ -157,6 +161,7 @@ class Trainer:
 
     def __init__(self, config: TrainConfig, out_dir: str | Path, *, resume: bool = False,
                  init: str | Path | None = None, max_steps: int | None = None,
+                 cycle_steps: int | None = None,
                  time_limit: float | None = None, pack_to: str | Path | None = None,
                  data_paths: Mapping[str, Any] | None = None, progress: bool = False) -> None:
         self.out = Path(out_dir)
@@ -171,6 +176,9 @@ class Trainer:
         if max_steps is not None:
             config = dataclasses.replace(
                 config, schedule=dataclasses.replace(config.schedule, max_steps=max_steps))
+        if cycle_steps is not None:
+            config = dataclasses.replace(
+                config, schedule=_longer_cycle(config.schedule, cycle_steps, checkpoint))
         self.config = config
         torch.manual_seed(config.seed)
         self.model = build_model(config.model)
@@ -345,6 +353,21 @@ class Trainer:
             log.write({"kind": "validation", "step": self.progress.step, "epoch": epoch,
                        **{k: v for k, v in scores.items() if not k.endswith(("outliers", "pixels"))}})
         barrier(self.env)
+
+
+def _longer_cycle(schedule: ScheduleConfig, cycle_steps: int,
+                  checkpoint: TrainingCheckpoint | None) -> ScheduleConfig:
+    """``schedule`` with its one cycle lengthened to ``cycle_steps`` (a resumed run only)."""
+    stored = schedule.cycle_steps
+    if checkpoint is None:
+        raise EmrError("a new cycle length on its own is for a resumed run; a new run takes "
+                       "its cycle from the config")
+    if stored is None:
+        raise EmrError("the run has no one-cycle schedule (--cycle-steps) to lengthen")
+    if cycle_steps < stored:
+        raise EmrError(f"the cycle can only be lengthened: the run's is {stored} steps, "
+                       f"{cycle_steps} given")
+    return dataclasses.replace(schedule, cycle_steps=cycle_steps)
 
 
 def train(config: TrainConfig, out_dir: str | Path, **options: Any) -> TrainResult:

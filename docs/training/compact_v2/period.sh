@@ -11,12 +11,13 @@
 # intrinsics.txt (--real-camera-height; the term's weight is TRAIN_ARGS' --loss l_h=W). TREE
 # (merged) picks the synthetic root of data.sh a new run trains on (merged2: twice the drives;
 # merged3: three times).
-# A resumed run keeps its settings.
+# A resumed run keeps its settings; CYCLE=N lengthens its one cycle to N steps (`emr train
+# --resume --cycle-steps N`: the rate from then on on the longer cycle's line).
 # ADOPT=DIR RUN_ID=rN takes a GPU burst's results (gpu_burst.sh's OUT) as run rN instead of
 # training here, and scores them (N: the next number; the curves plot r1, r2, ... in order).
 # Environment: DATA (default /work/data/v2), RUN (/work/runs/compact_v2_<run id>), CARD_TREE
 # (/work/data/card_tree), THREADS (2), SHARED (../shared beside the checkout), FRESH, RUN_ID,
-# INIT, STAGE, REAL, TREE, TRAIN_ARGS, ADOPT.
+# INIT, STAGE, REAL, TREE, TRAIN_ARGS, ADOPT, CYCLE.
 set -euo pipefail
 cd "$(git -C "$(dirname "$0")" rev-parse --show-toplevel)"
 LIMIT=${1:?usage: period.sh LIMIT NAME}; NAME=${2:?usage: period.sh LIMIT NAME}
@@ -66,7 +67,8 @@ else
     cp "$DOC/last.pt" "$RUN/last.pt"
     gzip -dc "$LOG" > "$RUN/train_log.jsonl"
   fi
-  emr train --out "$RUN" --resume --time-limit "$LIMIT" --pack-to "$DOC/last.pt" --quiet
+  emr train --out "$RUN" --resume ${CYCLE:+--cycle-steps "$CYCLE"} --time-limit "$LIMIT" \
+    --pack-to "$DOC/last.pt" --quiet
 fi
 gzip -9nc "$RUN/train_log.jsonl" > "$LOG"
 emr export --checkpoint "$RUN/final.pt" --iters 12 --size 400x120 --preoptimise -o "$RUN/$NAME.onnx"

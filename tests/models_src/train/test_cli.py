@@ -70,6 +70,19 @@ def test_resume_takes_the_same_data_at_another_place_and_refuses_other_data(raw_
     assert load_training_checkpoint(moved / "last.pt").config.data.raw_root == str(copy)
 
 
+def test_resume_lengthens_the_cycle_and_refuses_a_shorter_one(raw_root, tmp_path):
+    out = tmp_path / "run"
+    result = _invoke("--data", str(raw_root), "--epochs", "0,20", "--stage", "2",
+                     "--cycle-steps", "2", "--out", str(out), *TINY)
+    assert result.exit_code == 0 and "trained 2 steps" in result.output, result.output
+    result = _invoke("--out", str(out), "--resume", "--cycle-steps", "1")
+    assert result.exit_code == 2 and "--cycle-steps" in result.output
+    result = _invoke("--out", str(out), "--resume", "--cycle-steps", "3")
+    assert result.exit_code == 0 and "trained 3 steps" in result.output, result.output
+    result = _invoke("--out", str(out), "--resume", "--cycle-steps", "2")
+    assert result.exit_code == 2 and "the run's is 3 steps, 2 given" in result.output
+
+
 def test_resume_of_an_empty_folder_is_an_error(tmp_path):
     result = _invoke("--out", str(tmp_path), "--resume")
     assert result.exit_code == 2 and "training checkpoint not found" in result.output

@@ -58,6 +58,40 @@ def test_resume_continues_exactly(raw_root, tmp_path):
     np.testing.assert_allclose(losses[0], losses[1], rtol=1e-5)
 
 
+def test_a_resumed_run_may_lengthen_its_cycle(raw_root, tmp_path):
+    """A 3-step cycle (warm-up 1 step) resumed after step 2 with a 5-step cycle: the run goes
+    on to step 5, steps 3-5 at the rates of the 5-step cycle, 1-2 as logged before."""
+    config = tiny_config(raw_root, max_steps=None, stage_epochs=(0, 20))
+    config = dataclasses.replace(config, schedule=dataclasses.replace(
+        config.schedule, stages=(2,), cycle_steps=3, warmup=0.2))
+    train(_with_steps(config, 2), tmp_path)
+    result = train(None, tmp_path, resume=True, max_steps=10, cycle_steps=5)
+    rates = [r["lr"] for r in read_log(tmp_path / LOG_NAME) if "lr" in r]
+    peak = config.schedule.lr
+    # 3 steps, W = round(0.6) = 1: step s (from 0) at 1 for s = 0, then (3 - s) / 2 (s = 1: 1);
+    # the 5-step cycle, W = 1: (5 - s) / 4 for s = 2, 3, 4
+    assert rates == pytest.approx([peak, peak, peak * 3 / 4, peak * 2 / 4, peak * 1 / 4],
+                                  rel=1e-9)
+    assert result.steps == 5
+    assert load_training_checkpoint(tmp_path / LAST).config.schedule.cycle_steps == 5
+
+
+@pytest.mark.parametrize("cycle, resume, given, match", [
+    (4, True, 3, "can only be lengthened: the run's is 4 steps, 3 given"),
+    (None, True, 6, "no one-cycle schedule"),
+    (4, False, 6, "for a resumed run"),
+])
+def test_a_cycle_length_is_refused_unless_it_lengthens_a_resumed_runs_cycle(
+        raw_root, tmp_path, cycle, resume, given, match):
+    config = tiny_config(raw_root, max_steps=1)
+    config = dataclasses.replace(config, schedule=dataclasses.replace(
+        config.schedule, cycle_steps=cycle))
+    if resume:
+        train(config, tmp_path)
+    with pytest.raises(EmrError, match=match):
+        train(None if resume else config, tmp_path, resume=resume, cycle_steps=given)
+
+
 def test_resume_without_a_checkpoint_is_an_error(tmp_path):
     with pytest.raises(EmrError, match="training checkpoint not found"):
         train(None, tmp_path, resume=True)
