@@ -29,7 +29,7 @@ from models_src.losses.smoothness import EDGE_BETA
 
 _WEIGHTS = ("l_st", "l_sd", "l_sf", "l_g", "l_s", "l_c", "l_m", "l_d", "l_d_smooth", "l_d_smooth_fine",
             "sup_disp", "sup_disp_ce", "sup_flow", "sup_twist_t", "sup_twist_r", "sup_rigidity",
-            "sup_ego_t", "sup_ego_r", "sup_mix", "l_h")
+            "sup_ego_t", "sup_ego_r", "sup_mix", "sup_mover", "l_h")
 
 
 @dataclass(frozen=True)
@@ -63,6 +63,8 @@ class LossConfig:
             M_r against the static mask. sup_ego_t, sup_ego_r: T_ego's translation and rotation
             error. sup_gamma: the sequence weight gamma^(N - i) of the per-iteration terms.
         sup_mix: scale of all supervised terms in stages 1 and 2 (0 = the paper).
+        sup_mover: weight of a moving pixel (ground truth not static) against a static one's 1
+            in the per-pixel motion terms (flow, SE3 field, rigidity); 1 = every pixel alike.
         l_h: weight of the camera-height scale term of monocular frames with a known camera
             height (:mod:`models_src.losses.height`; stages 1 and 2, both frames; 0 = the paper).
     """
@@ -103,6 +105,7 @@ class LossConfig:
     sup_ego_r: float = 10.0
     sup_gamma: float = 0.8
     sup_mix: float = 0.0
+    sup_mover: float = 1.0
     l_h: float = 0.0
 
     def __post_init__(self) -> None:

@@ -2,8 +2,9 @@
 
 Each function is one term; :func:`models_src.train.objective.supervised_loss` weights and sums
 them (``LossConfig.sup_*``). ``weight`` arguments are per-pixel (B, h, w) or per-sample (B,)
-masks in {0, 1}: a term is the mean over the pixels (samples) they keep, 0 when they keep none,
-so a batch that mixes supervised and unlabelled samples supervises only the first. Per-iteration
+non-negative weights, masks in {0, 1} unless moving pixels are weighted up (:func:`mover_weight`):
+a term is the weighted mean over the pixels (samples) they keep, 0 when they keep none, so a
+batch that mixes supervised and unlabelled samples supervises only the first. Per-iteration
 terms are summed with RAFT's weights ``gamma^(N - i)`` (:func:`sequence_weights`).
 
 The terms:
@@ -85,10 +86,27 @@ def disparity_bin_ce(logits: torch.Tensor, target: torch.Tensor, bins: torch.Ten
     return masked_mean(-((1.0 - upper) * low + upper * high), weight)
 
 
+def mover_weight(weight: torch.Tensor, static: torch.Tensor, mover: float) -> torch.Tensor:
+    """``weight`` (B, h, w) with the moving pixels' (``static`` False) multiplied by ``mover``.
+
+    In a weighted mean this gives the moving objects ``mover`` times their pixel share of the
+    term (1 = every pixel alike).
+    """
+    factor = torch.where(static, torch.ones_like(weight, dtype=torch.float32),
+                         torch.full_like(weight, mover, dtype=torch.float32))
+    return weight.to(factor.dtype) * factor
+
+
 def flow_sequence_loss(flows: Sequence[torch.Tensor], target: torch.Tensor, valid: torch.Tensor,
-                       gamma: float, max_flow: float = MAX_FLOW) -> torch.Tensor:
-    """``sum_i gamma^(N-i) mean |F_i - F_gt|`` over valid pixels (F (B, 2, h, w), valid (B, h, w))."""
+                       gamma: float, max_flow: float = MAX_FLOW,
+                       weight: torch.Tensor | None = None) -> torch.Tensor:
+    """``sum_i gamma^(N-i) mean |F_i - F_gt|`` over valid pixels (F (B, 2, h, w), valid (B, h, w)).
+
+    ``weight`` (B, h, w), if given, weights the valid pixels' mean (:func:`mover_weight`).
+    """
     keep = valid & (target.norm(dim=1) < max_flow)
+    if weight is not None:
+        keep = keep.to(weight.dtype) * weight
     weights = sequence_weights(len(flows), gamma)
     return sum(w * masked_mean((flow - target).abs().mean(dim=1), keep)
                for w, flow in zip(weights, flows))

@@ -140,12 +140,15 @@ def supervised_motion_loss(iterations: tuple[IterationEstimate, ...],
                            scale: float = 1.0) -> LossResult:
     """The flow, SE3-field, rigidity and T_ego terms over the N iterations of 1 -> 2.
 
+    The per-pixel terms weigh the moving pixels ``cfg.sup_mover`` times the static ones.
     Logged values are the zeta-free sequence sums (what the weights multiply).
     """
     weight = _pixel_weight(batch["has_gt"], batch["gt_depth1"])
+    if cfg.sup_mover != 1.0:
+        weight = sup.mover_weight(weight, batch["gt_static"], cfg.sup_mover)
     valid = batch["gt_flow_valid"] & batch["has_gt"][:, None, None]
     flow = sup.flow_sequence_loss([it.flow.permute(0, 3, 1, 2) for it in iterations],
-                                  batch["gt_flow"], valid, cfg.sup_gamma)
+                                  batch["gt_flow"], valid, cfg.sup_gamma, weight=weight)
     twist_t, twist_r = sup.twist_field_loss([it.twist for it in iterations], batch["gt_twist"],
                                             weight, cfg.sup_gamma)
     rigidity = sup.rigidity_bce([it.rigidity for it in iterations], batch["gt_static"], weight,

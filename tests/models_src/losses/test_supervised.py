@@ -69,6 +69,24 @@ def test_flow_sequence_loss_weights_iterations_and_skips_invalid_and_huge_flows(
     assert float(sup.flow_sequence_loss(flows, target, valid, gamma=0.5)) == pytest.approx(0.5 * 1 + 2)
 
 
+def test_mover_weight_multiplies_only_the_moving_pixels():
+    weight = torch.tensor([[[1.0, 1.0, 0.0]]])
+    static = torch.tensor([[[True, False, False]]])
+    assert sup.mover_weight(weight, static, 4.0).tolist() == [[[1.0, 4.0, 0.0]]]
+
+
+def test_flow_sequence_loss_weighted_mean_of_the_valid_pixels():
+    target = torch.zeros(1, 2, 1, 3)
+    flow = target.clone()
+    flow[0, :, 0, 0], flow[0, :, 0, 1], flow[0, :, 0, 2] = 1.0, 3.0, 100.0
+    valid = torch.tensor([[[True, True, False]]])
+    weight = torch.tensor([[[1.0, 3.0, 5.0]]])  # pixel 2 is invalid: its weight does not count
+    plain = sup.flow_sequence_loss([flow], target, valid, gamma=0.8)
+    weighted = sup.flow_sequence_loss([flow], target, valid, gamma=0.8, weight=weight)
+    assert float(plain) == pytest.approx(2.0)
+    assert float(weighted) == pytest.approx((1 * 1 + 3 * 3) / 4)
+
+
 def test_relative_motion_error_splits_translation_and_rotation():
     gt = _rz(0.3)
     gt[:3, 3] = torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)

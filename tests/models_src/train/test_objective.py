@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 import torch
@@ -16,7 +17,7 @@ from models_src.losses.emr import ITERATION_TERMS, identity_error, iteration_ter
 from models_src.model import IterationEstimate
 from models_src.train.data import build_dataset
 from models_src.train.objective import (TENSOR_KEYS, TrainingObjective, iteration_outputs,
-                                        temporal_inputs)
+                                        supervised_motion_loss, temporal_inputs)
 from tests.models_src.train.helpers import tiny_config, tiny_model
 
 
@@ -164,3 +165,28 @@ def test_the_camera_height_term_joins_stages_1_and_2_for_known_heights(batch, st
     assert float(batch["camera_height"].max()) == 0.0 and unknown["height"].item() == 0.0
     _, off = TrainingObjective(model, LossConfig(), 2)(known, stage)
     assert "height" not in off
+
+
+def _supervised_batch() -> dict[str, torch.Tensor]:
+    """One 1x2 sample with exact targets: pixel 0 static, pixel 1 moving; all motion zero."""
+    return {"has_gt": torch.tensor([True]), "gt_depth1": torch.full((1, 1, 2), 5.0),
+            "gt_flow_valid": torch.ones(1, 1, 2, dtype=torch.bool),
+            "gt_flow": torch.zeros(1, 2, 1, 2), "gt_twist": torch.zeros(1, 6, 1, 2),
+            "gt_static": torch.tensor([[[True, False]]]), "gt_ego": torch.eye(4)[None]}
+
+
+@pytest.mark.parametrize("mover", [1.0, 3.0])
+def test_sup_mover_weighs_the_moving_pixels_of_flow_field_and_rigidity(mover):
+    flow = torch.tensor([[[[1.0, 0.0], [3.0, 0.0]]]])  # L1 over both channels: 0.5, 1.5
+    twist = torch.zeros(1, 1, 2, 6)
+    twist[0, 0, 0, 0], twist[0, 0, 1, 0] = 0.2, 0.6  # translation errors 0.2 m, 0.6 m
+    estimate = IterationEstimate(twist, flow, torch.zeros(1, 1, 2, 3),
+                                 torch.tensor([[[0.8, 0.5]]]), torch.eye(4)[None])
+    cfg = LossConfig(sup_mover=mover)
+    terms = supervised_motion_loss((estimate,), _supervised_batch(), cfg).terms
+    share = mover / (1 + mover)  # the moving pixel's share of each weighted mean
+    assert float(terms["sup_flow"]) == pytest.approx(0.5 + share * 1.0, rel=1e-5)
+    assert float(terms["sup_twist_t"]) == pytest.approx(0.2 + share * 0.4, rel=1e-5)
+    assert float(terms["sup_rigidity"]) == pytest.approx(
+        -math.log(0.8) + share * (math.log(2) + math.log(0.8)), rel=1e-5)
+    assert float(terms["sup_ego_t"]) == pytest.approx(0.0, abs=1e-5)
