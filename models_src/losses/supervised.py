@@ -92,9 +92,7 @@ def mover_weight(weight: torch.Tensor, static: torch.Tensor, mover: float) -> to
     In a weighted mean this gives the moving objects ``mover`` times their pixel share of the
     term (1 = every pixel alike).
     """
-    factor = torch.where(static, torch.ones_like(weight, dtype=torch.float32),
-                         torch.full_like(weight, mover, dtype=torch.float32))
-    return weight.to(factor.dtype) * factor
+    return torch.where(static, weight, weight * mover)
 
 
 def flow_sequence_loss(flows: Sequence[torch.Tensor], target: torch.Tensor, valid: torch.Tensor,
