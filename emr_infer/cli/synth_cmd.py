@@ -21,8 +21,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import click
+import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from emr_infer.conventions import KITTI_BASELINE
 from emr_infer.atomic import PARTIAL, partial_folder, publish_tree, remove_dead_partials
 from emr_infer.errors import EmrError
 from emr_infer.synth.layouts import METADATA, check_size, write_odometry_tree, write_raw_tree, write_scene_flow_tree
@@ -213,3 +215,90 @@ def odometry_command(out: Path, seed: int, size_text: str, force: bool, jobs: in
                   lambda root, p: write_odometry_tree(root, sequences, frames, seed, size, p, look, jobs, speed))
     click.echo(f"wrote {sequences} sequence(s) of {frames} frames of {size[0]}x{size[1]} "
                f"to {out}{_look_note(look, out)}")
+
+
+def parse_movers(text: str) -> tuple[int, int]:
+    """``--movers MIN-MAX`` (or one count) as (MIN, MAX), 0 <= MIN <= MAX <= 8."""
+    match = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", text)
+    if match is None:
+        raise EmrError(f"--movers must look like 1-4 (fewest-most movers a pair) or 2, got {text!r}")
+    low = int(match.group(1))
+    high = int(match.group(2)) if match.group(2) is not None else low
+    if not 0 <= low <= high <= 8:
+        raise EmrError(f"--movers needs 0 <= fewest <= most <= 8, got {text!r}")
+    return low, high
+
+
+@synth_group.command("from-real")
+@click.option("--images", required=True, help="Real frames: a folder, a list file (one image a line) or a video.")
+@click.option("--calib", help="KITTI calib_cam_to_cam.txt / calib.txt (camera 2), or a file of 4 or 9 numbers.")
+@click.option("--intrinsics", help="fx,fy,cx,cy in pixels of the frames.")
+@click.option("--baseline", type=float, help="Stereo baseline of the rendered right camera, metres "
+                                             "(default: the calib's, else 0.54).")
+@click.option("--out", type=click.Path(path_type=Path), required=True,
+              help="Output folder: new or empty, or this command's tree of the same settings (resumed).")
+@click.option("--pairs", type=int, required=True, help="Number of pairs (frames are spread over the source).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed; the same seed gives the same bytes.")
+@click.option("--size", "size_text", help="Output size WxH (default: the frames' own; frame t is only resized).")
+@click.option("--depth", "depth", default="model", show_default=True,
+              help="The depth that is the pairs' truth: model (the bundled model, metric by --camera-height), "
+                   "stereo (OpenCV SGBM on --right), or a folder of <stem>.npy metres / KITTI 16-bit <stem>.png.")
+@click.option("--right", help="Folder of the rectified right frames (same names), for --depth stereo.")
+@click.option("--camera-height", type=float, default=1.65, show_default=True,
+              help="Camera height above the road, metres (the model depth's scale; the road mask).")
+@click.option("--motion", default="kitti", show_default=True,
+              help="Motion ranges: slow (x0.5), kitti (forward 0.3-3 m a frame, yaw up to 5 degrees), fast (x1.5).")
+@click.option("--movers", "movers_text", default="1-4", show_default=True,
+              help="Fewest-most independently moving regions a pair.")
+@click.option("--photometric/--no-photometric", default=True, show_default=True,
+              help="Frame t+1 through a mildly different camera response (exposure, gamma, white balance, "
+                   "vignetting, noise, blur, JPEG).")
+@click.option("--model", help="ONNX model for --depth model (default: the bundled one).")
+@click.option("--jobs", type=int, default=1, show_default=True,
+              help="Processes rendering at once (one thread each); the same bytes as with 1.")
+@click.option("--preview", is_flag=True, help="Also write <out>/preview/NNNNNN.png of every pair.")
+def from_real_command(images: str, calib: str | None, intrinsics: str | None, baseline: float | None, out: Path,
+                      pairs: int, seed: int, size_text: str | None, depth: str, right: str | None,
+                      camera_height: float, motion: str, movers_text: str, photometric: bool, model: str | None,
+                      jobs: int, preview: bool) -> None:
+    """Labelled pairs from real frames: frame t is real, t+1 is rendered from its depth under a drawn
+    camera motion and movers, every label exact for the pair (a KITTI raw tree with emr_exact/)."""
+    from emr_infer.cli.infer_cmd import resolve_camera
+    from emr_infer.synth import real_tree as rt
+    from emr_infer.synth.real_draws import check_motion
+
+    _at_least("--pairs", pairs)
+    _at_least("--seed", seed, 0)
+    _at_least("--jobs", jobs)
+    check_motion(motion)
+    movers = parse_movers(movers_text)
+    if not (np.isfinite(camera_height) and 0.2 <= camera_height <= 10.0):
+        raise EmrError(f"--camera-height must be 0.2-10 metres, got {camera_height:g}")
+    if not intrinsics and not calib:
+        raise EmrError("give the camera: --calib FILE or --intrinsics fx,fy,cx,cy")
+    camera = resolve_camera(intrinsics, calib, baseline)
+    if depth == "stereo" and not right:
+        raise EmrError("--depth stereo needs --right DIR (the rectified right frames)")
+    if right and depth != "stereo":
+        raise EmrError("--right is read by --depth stereo only")
+    if depth not in ("model", "stereo") and not Path(depth).is_dir():
+        raise EmrError(f"--depth must be model, stereo or a folder of depth maps; {depth!r} is none of them")
+    frames = rt.list_frames(images)
+    right_map = rt.right_frames(right, frames) if right else None
+    size = parse_size(size_text) if size_text else None
+    used = rt.used_frames(frames, pairs)
+    source_wh = rt.check_frames(used, right_map, depth)
+    if camera.size_wh is not None and tuple(camera.size_wh) != source_wh:
+        raise EmrError(f"calibration is for {camera.size_wh[0]}x{camera.size_wh[1]} images but the frames are "
+                       f"{source_wh[0]}x{source_wh[1]}")
+    settings = rt.FromRealSettings(
+        images=str(Path(images).resolve()), intrinsics=tuple(float(v) for v in camera.intrinsics.as_array()),
+        baseline=float(camera.baseline if camera.baseline is not None else KITTI_BASELINE), pairs=pairs, seed=seed,
+        size_wh=size or source_wh, source_wh=source_wh,
+        depth=depth if depth in ("model", "stereo") else str(Path(depth).resolve()),
+        right=str(Path(right).resolve()) if right else None, camera_height=float(camera_height), motion=motion,
+        movers=movers, photometric=photometric, model=str(Path(model).resolve()) if model else None)
+    made, kept = _with_progress("pairs from real frames",
+                                lambda p: rt.write_from_real_tree(out, settings, frames, jobs, preview, p))
+    note = f" ({kept} kept from an earlier run)" if kept else ""
+    click.echo(f"wrote {made} pair(s) of {settings.size_wh[0]}x{settings.size_wh[1]} to {out}{note}")

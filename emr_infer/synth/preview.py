@@ -33,11 +33,11 @@ def preview(sample: SynthSample, scale: float = 1.0, labels: bool = True) -> np.
         tiles = [cv2.resize(tile, size, interpolation=cv2.INTER_AREA) for tile in tiles]
     if labels:
         names = ("image_2 t", "depth t", "flow t -> t+1", "obj_map")
-        tiles = [_label(tile, name) for tile, name in zip(tiles, names)]
+        tiles = [label_tile(tile, name) for tile, name in zip(tiles, names)]
     return np.vstack([np.hstack(tiles[:2]), np.hstack(tiles[2:])])
 
 
-def _label(tile: np.ndarray, text: str) -> np.ndarray:
+def label_tile(tile: np.ndarray, text: str) -> np.ndarray:
     out = np.ascontiguousarray(tile.copy())
     size = max(out.shape[0] / 500.0, 0.35)
     cv2.putText(out, text, (8, int(24 * size + 6)), cv2.FONT_HERSHEY_SIMPLEX, size, (255, 255, 255), 1, cv2.LINE_AA)

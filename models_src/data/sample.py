@@ -16,7 +16,7 @@ Keys (C = 3, crop h x w = ``crop_wh``, uncropped H x W = ``resize_wh``):
 
 Samples of a run with supervision (:mod:`models_src.data.exact_gt`) also hold the targets,
 all on the crop of frame t's left view (zeros with ``has_gt`` False where a sample has none):
-``gt_depth1``, ``gt_depth2`` (h, w) metres (0 = sky); ``gt_flow`` (2, h, w) pixels and
+``gt_depth1``, ``gt_depth2`` (h, w) metres (0 = sky, negative = no target); ``gt_flow`` (2, h, w) pixels and
 ``gt_flow_valid`` (h, w) bool; ``gt_twist`` (6, h, w) [tau, phi]; ``gt_static`` (h, w) bool;
 ``gt_ego`` (4, 4) float32; ``has_gt`` () bool.
 """

@@ -122,7 +122,7 @@ def supervised_depth_loss(volumes: tuple[DepthVolume, ...], bins: torch.Tensor,
     depth = both_frames(batch, "gt_depth")
     fx = torch.cat([batch["intrinsics"][:, 0]] * 2)
     target = sup.target_disparity(depth, fx, torch.cat([batch["baseline"]] * 2), bins)
-    weight = _pixel_weight(torch.cat([batch["has_gt"]] * 2), depth)
+    weight = _pixel_weight(torch.cat([batch["has_gt"]] * 2), depth) * (depth >= 0).to(depth.dtype)
     weighted, terms = {}, {}
     for index, volume in enumerate(volumes):
         tag = "" if index == 0 else "_raw"

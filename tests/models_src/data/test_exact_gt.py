@@ -173,3 +173,39 @@ def test_in_stages_1_and_2_supervised_samples_keep_the_papers_augmentation(exact
     dataset.set_stage(0)
     dataset.set_epoch(0)
     assert not any(bool(dataset[i]["time_swapped"]) for i in range(len(dataset)))
+
+
+@pytest.fixture(scope="module")
+def from_real_tree(tmp_path_factory):
+    """A two-pair ``emr synth from-real`` tree of the shipped real frames (road-plane depth maps)."""
+    from pathlib import Path
+
+    from emr_infer.synth.real_tree import FromRealSettings, list_frames, write_from_real_tree
+
+    frames_dir = Path(__file__).parents[3] / "samples" / "real_frames" / "kitti_raw_2011_09_26_unknown_drive"
+    root = tmp_path_factory.mktemp("from_real")
+    fx, fy, cx, cy = np.loadtxt(frames_dir / "intrinsics.txt")
+    v = np.arange(125, dtype=np.float64)[:, None]
+    (root / "depth").mkdir()
+    for path in frames_dir.glob("*.png"):
+        plane = np.where(v > cy + 2, fy * 1.65 / np.maximum(v - cy, 1e-9), 30.0)
+        np.save(root / "depth" / f"{path.stem}.npy", np.broadcast_to(plane, (125, 414)))
+    settings = FromRealSettings(images=str(frames_dir), intrinsics=(fx, fy, cx, cy), baseline=0.54, pairs=2, seed=3,
+                                size_wh=(414, 125), source_wh=(414, 125), depth=str(root / "depth"))
+    write_from_real_tree(root / "tree", settings, list_frames(frames_dir))
+    return root / "tree"
+
+
+def test_a_from_real_tree_trains_unchanged_and_its_holes_have_no_depth_target(from_real_tree):
+    data = KittiRawDataset(from_real_tree, None, AugmentConfig(train=False, resize_wh=(414, 125), crop_wh=(408, 120)),
+                           exact=True)
+    assert len(data) == 2
+    sample = data[0]
+    assert bool(sample["has_gt"]) and bool(sample["has_stereo"])
+    arrays = read_exact(from_real_tree / "2001_01_01" / "2001_01_01_drive_0000_sync" / "emr_exact" / "0000000000.npz")
+    targets = read_targets(from_real_tree / "2001_01_01" / "2001_01_01_drive_0000_sync" / "emr_exact" /
+                           "0000000000.npz", (125, 414))
+    holes = ~arrays["depth2_valid"]
+    assert holes.any() and (targets["depth2"][holes] == -1.0).all()
+    np.testing.assert_array_equal(targets["depth2"][~holes], arrays["depth2"][~holes])
+    assert _reprojection_error(targets, Intrinsics(*arrays["intrinsics"])) < 1e-3

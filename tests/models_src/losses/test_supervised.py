@@ -127,3 +127,25 @@ def test_rigidity_bce_values():
     expected = -(math.log(0.9) + math.log(0.8)) / 2
     assert float(sup.rigidity_bce([half, sure], static, weight, 0.8)) == pytest.approx(
         0.8 * math.log(2) + expected)
+
+
+def test_pixels_without_a_depth_target_do_not_count_in_the_supervised_depth_loss():
+    from models_src.losses.config import LossConfig
+    from models_src.nets.depth import DepthVolume
+    from models_src.train.objective import supervised_depth_loss
+
+    bins = torch.linspace(1.0, 40.0, 8)
+    logits = torch.zeros(2, 8, 2, 3)
+    logits[:, 3] = 2.0
+    prob = logits.softmax(1)
+    volume = DepthVolume(logits, prob, (prob * bins[None, :, None, None]).sum(1))
+    depth = torch.full((1, 2, 3), 5.0)
+    batch = {"gt_depth1": depth, "gt_depth2": depth.clone(), "intrinsics": torch.tensor([[100.0, 100.0, 1.0, 1.0]]),
+             "baseline": torch.tensor([0.5]), "has_gt": torch.tensor([True])}
+    base = supervised_depth_loss((volume,), bins, batch, LossConfig()).terms["sup_disp"]
+    # The target disparity is 100 * 0.5 / 5 = 10 px on every pixel; marking frame t+1's pixel
+    # (0, 0) as "no target" and giving it a wild depth changes nothing, giving it 2 m does.
+    batch["gt_depth2"][0, 0, 0] = -1.0
+    assert supervised_depth_loss((volume,), bins, batch, LossConfig()).terms["sup_disp"] == pytest.approx(float(base))
+    batch["gt_depth2"][0, 0, 0] = 2.0
+    assert supervised_depth_loss((volume,), bins, batch, LossConfig()).terms["sup_disp"] != pytest.approx(float(base))
