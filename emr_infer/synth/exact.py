@@ -43,13 +43,18 @@ def exact_arrays(sample: SynthSample) -> dict[str, np.ndarray]:
     return arrays
 
 
-def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> Path:
-    """Write arrays as a compressed ``.npz`` whose bytes depend only on the arrays (atomically)."""
+def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], store_floats: bool = False) -> Path:
+    """Write arrays as a compressed ``.npz`` whose bytes depend only on the arrays (atomically).
+
+    ``store_floats`` stores the float arrays uncompressed (deflate shrinks float32 maps by
+    10-20 % at the cost of most of the writing time) and compresses the rest.
+    """
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
         for name, array in arrays.items():
             entry = zipfile.ZipInfo(f"{name}.npy", date_time=_STAMP)
-            entry.compress_type = zipfile.ZIP_DEFLATED
+            stored = store_floats and np.issubdtype(array.dtype, np.floating) and array.size > 64
+            entry.compress_type = zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED
             data = io.BytesIO()
             np.lib.format.write_array(data, np.ascontiguousarray(array), allow_pickle=False)
             archive.writestr(entry, data.getvalue(), compresslevel=1)

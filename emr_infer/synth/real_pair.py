@@ -28,7 +28,7 @@ from emr_infer.geometry.camera import Intrinsics, backproject, depth_to_disparit
 from emr_infer.synth.camera_look import CameraResponse, develop
 from emr_infer.synth.real_draws import EgoDraw, Mover
 from emr_infer.synth.sample import SynthSample
-from emr_infer.synth.splat import NEAR, Splat, render_view, splat
+from emr_infer.synth.splat import NEAR, Splat, render_view, smooth_neighbours, splat
 
 #: A depth map's values are clamped into this range (metres) before it becomes the truth.
 DEPTH_RANGE = (1.0, 120.0)
@@ -65,16 +65,19 @@ def motion_maps(depth: np.ndarray, movers: list[Mover], T_ego: np.ndarray) -> tu
 
 def move_points(X1: np.ndarray, obj_map: np.ndarray, motions: np.ndarray) -> np.ndarray:
     """(H, W, 3) X2 = T_b X1 with b the label of each pixel."""
-    R, t = motions[:, :3, :3][obj_map], motions[:, :3, 3][obj_map]
-    return np.einsum("hwij,hwj->hwi", R, X1) + t
+    X2 = X1 @ motions[0, :3, :3].T + motions[0, :3, 3]
+    for label in range(1, len(motions)):
+        pixels = obj_map == label
+        X2[pixels] = X1[pixels] @ motions[label, :3, :3].T + motions[label, :3, 3]
+    return X2
 
 
-def _view(points: np.ndarray, K: Intrinsics, depth1: np.ndarray, obj_map: np.ndarray) -> tuple[Splat, np.ndarray]:
+def _view(points: np.ndarray, K: Intrinsics, smooth: tuple[np.ndarray, np.ndarray]) -> tuple[Splat, np.ndarray]:
     """Splat of the frame-t pixels at ``points`` (target camera coordinates), and the (H, W, 2)
-    target positions."""
+    target positions; ``smooth``: the smooth-neighbour masks of frame t."""
     uv, z = project(points, K)
     ahead = np.isfinite(z) & (z > NEAR)
-    return splat(uv, z, ahead, depth1, obj_map), uv
+    return splat(uv, z, ahead, smooth), uv
 
 
 def _depth_on_target(view: Splat, z_source: np.ndarray) -> np.ndarray:
@@ -97,9 +100,10 @@ def make_pair(image: np.ndarray, depth: np.ndarray, K: Intrinsics, baseline: flo
     X1 = backproject(depth1, K)
     X2 = move_points(X1, obj_map, motions)
     shift = np.array([baseline, 0.0, 0.0])
-    left2, uv2 = _view(X2, K, depth1, obj_map)
-    right1, _ = _view(X1 - shift, K, depth1, obj_map)
-    right2, _ = _view(X2 - shift, K, depth1, obj_map)
+    smooth = smooth_neighbours(depth1, obj_map)
+    left2, uv2 = _view(X2, K, smooth)
+    right1, _ = _view(X1 - shift, K, smooth)
+    right2, _ = _view(X2 - shift, K, smooth)
     z2 = X2[..., 2]
     valid = np.isfinite(z2) & (z2 > NEAR)
     images = {}

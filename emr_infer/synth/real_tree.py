@@ -14,7 +14,7 @@ read it unchanged), one two-frame drive per pair::
         emr_pair.json                                this pair's record
     <out>/preview/NNNNNN.png                         with --preview (:mod:`.real_preview`)
 
-The npz holds the keys of ``--exact`` plus ``depth2_valid`` (frame t+1 pixels a surface was
+The npz holds the keys of ``--exact`` (its float maps stored uncompressed) plus ``depth2_valid`` (frame t+1 pixels a surface was
 splatted to) and ``inpainted`` (frame t+1 pixels whose colour was inpainted).
 
 Pair i draws from ``numpy.random.default_rng([seed, 3, i])`` (its sensor noise from
@@ -345,7 +345,7 @@ def _write_pair(root: Path, settings: FromRealSettings, frames: tuple[SourceFram
         for camera, (first, second) in (("image_02", (s.left1, s.left2)), ("image_03", (s.right1, s.right2))):
             write_rgb_png(drive / camera / "data" / "0000000000.png", first)
             write_rgb_png(drive / camera / "data" / "0000000001.png", second)
-        write_npz(drive / "emr_exact" / "0000000000.npz", pair_arrays(made))
+        write_npz(drive / "emr_exact" / "0000000000.npz", pair_arrays(made), store_floats=True)
         atomic_write_text(drive / PAIR_RECORD, json.dumps(record, indent=1) + "\n")
         if preview:
             from emr_infer.synth.real_preview import real_preview

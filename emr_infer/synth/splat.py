@@ -67,114 +67,118 @@ def smooth_neighbours(depth: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray
             pair(depth[1:], depth[:-1], labels[1:], labels[:-1]))
 
 
-def depth_variation(depth: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """(H, W) largest relative depth step of each pixel to its smooth 4-neighbours (0 if none)."""
-    smooth_x, smooth_y = smooth_neighbours(depth, labels)
-    safe = np.maximum(depth, 1e-9)
+def depth_variation(depth: np.ndarray, smooth_x: np.ndarray, smooth_y: np.ndarray) -> np.ndarray:
+    """(H, W) largest relative step of ``depth`` from each pixel to its smooth 4-neighbours
+    (masks of :func:`smooth_neighbours`; 0 where it has none)."""
     out = np.zeros(depth.shape, np.float64)
-    step_x = np.where(smooth_x, np.abs(depth[:, 1:] - depth[:, :-1]), 0.0)
-    step_y = np.where(smooth_y, np.abs(depth[1:] - depth[:-1]), 0.0)
-    out[:, 1:] = np.maximum(out[:, 1:], step_x)
-    out[:, :-1] = np.maximum(out[:, :-1], step_x)
-    out[1:] = np.maximum(out[1:], step_y)
-    out[:-1] = np.maximum(out[:-1], step_y)
-    return out / safe
+    step_x = np.where(smooth_x, np.abs(np.diff(depth, axis=1)), 0.0)
+    step_y = np.where(smooth_y, np.abs(np.diff(depth, axis=0)), 0.0)
+    np.maximum(out[:, 1:], step_x, out=out[:, 1:])
+    np.maximum(out[:, :-1], step_x, out=out[:, :-1])
+    np.maximum(out[1:], step_y, out=out[1:])
+    np.maximum(out[:-1], step_y, out=out[:-1])
+    return out / np.maximum(depth, 1e-9)
 
 
 def _derivative(values: np.ndarray, smooth: np.ndarray, axis: int, unit: float) -> np.ndarray:
     """d values / d axis from the smooth neighbour differences (their mean; ``unit`` if none)."""
-    diff = np.diff(values, axis=axis)
+    diff = np.where(smooth, np.diff(values, axis=axis), 0.0)
     total = np.zeros(values.shape, np.float64)
     count = np.zeros(values.shape, np.float64)
-    fwd = [slice(None)] * 2
-    bwd = [slice(None)] * 2
-    fwd[axis], bwd[axis] = slice(None, -1), slice(1, None)
-    masked = np.where(smooth, diff, 0.0)
-    total[tuple(fwd)] += masked
-    count[tuple(fwd)] += smooth
-    total[tuple(bwd)] += masked
-    count[tuple(bwd)] += smooth
+    fwd = (slice(None), slice(None, -1)) if axis == 1 else (slice(None, -1), slice(None))
+    bwd = (slice(None), slice(1, None)) if axis == 1 else (slice(1, None), slice(None))
+    total[fwd] += diff
+    count[fwd] += smooth
+    total[bwd] += diff
+    count[bwd] += smooth
     return np.where(count > 0, total / np.maximum(count, 1), unit)
 
 
-def inverse_jacobian(target_uv: np.ndarray, depth: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """(H, W, 2, 2) inverse of the Jacobian of p -> target_uv(p) on smooth surfaces (identity
-    across edges, or where the Jacobian is degenerate or folds)."""
-    smooth_x, smooth_y = smooth_neighbours(depth, labels)
+def inverse_jacobian(target_uv: np.ndarray, smooth_x: np.ndarray, smooth_y: np.ndarray,
+                     at: np.ndarray | None = None) -> np.ndarray:
+    """(N, 2, 2) inverse of the Jacobian of p -> target_uv(p) (H, W, 2) at the flat source
+    indices ``at`` (default every pixel), from the differences along smooth neighbours (masks of
+    :func:`smooth_neighbours`); the identity across edges, or where the Jacobian is degenerate
+    or folds."""
     u, v = target_uv[..., 0], target_uv[..., 1]
-    a, c = _derivative(u, smooth_x, 1, 1.0), _derivative(v, smooth_x, 1, 0.0)  # d/du
-    b, d = _derivative(u, smooth_y, 0, 0.0), _derivative(v, smooth_y, 0, 1.0)  # d/dv
+    at = np.arange(u.size) if at is None else at
+    a = _derivative(u, smooth_x, 1, 1.0).ravel()[at]  # du'/du
+    c = _derivative(v, smooth_x, 1, 0.0).ravel()[at]  # dv'/du
+    b = _derivative(u, smooth_y, 0, 0.0).ravel()[at]  # du'/dv
+    d = _derivative(v, smooth_y, 0, 1.0).ravel()[at]  # dv'/dv
     det = a * d - b * c
     ok = np.isfinite(det) & (det > 0.2) & (det < 5.0)
     safe = np.where(ok, det, 1.0)
-    inv = np.stack([np.stack([d, -b], -1), np.stack([-c, a], -1)], -2) / safe[..., None, None]
-    inv[~ok] = np.eye(2)
+    inv = np.empty((len(at), 2, 2))
+    inv[:, 0, 0] = np.where(ok, d / safe, 1.0)
+    inv[:, 0, 1] = np.where(ok, -b / safe, 0.0)
+    inv[:, 1, 0] = np.where(ok, -c / safe, 0.0)
+    inv[:, 1, 1] = np.where(ok, a / safe, 1.0)
     return inv
 
 
-def splat(target_uv: np.ndarray, target_depth: np.ndarray, usable: np.ndarray, source_depth: np.ndarray,
-          labels: np.ndarray, size_wh: tuple[int, int] | None = None) -> Splat:
+def splat(target_uv: np.ndarray, target_depth: np.ndarray, usable: np.ndarray,
+          smooth: tuple[np.ndarray, np.ndarray], size_wh: tuple[int, int] | None = None) -> Splat:
     """Splat a source view into a target view (see the module docstring).
 
     Args:
         target_uv: (H, W, 2) target pixel position of each source pixel.
         target_depth: (H, W) metres, depth of each source point in the target camera.
         usable: (H, W) source pixels to draw (a point in front of the target camera).
-        source_depth: (H, W) metres, the source depth (for the smooth-surface tests).
-        labels: (H, W) int surface labels (an object never counts as smooth with another).
+        smooth: the source's smooth-neighbour masks, :func:`smooth_neighbours` of its depth and
+            surface labels.
         size_wh: target image size (W, H); default the source's.
     """
-    H, W = source_depth.shape
+    H, W = target_depth.shape
     TW, TH = size_wh if size_wh is not None else (W, H)
     z_all = np.asarray(target_depth, np.float64)
     uv = np.asarray(target_uv, np.float64)
-    tolerance = DEPTH_TOLERANCE + np.minimum(depth_variation(z_all, labels), EDGE_RATIO)
+    smooth_x, smooth_y = smooth
+    tolerance = DEPTH_TOLERANCE + np.minimum(depth_variation(z_all, smooth_x, smooth_y), EDGE_RATIO)
     ok = usable & (z_all > NEAR) & np.isfinite(uv).all(-1)
     ok &= (uv[..., 0] > -1) & (uv[..., 0] < TW) & (uv[..., 1] > -1) & (uv[..., 1] < TH)
-    src = np.flatnonzero(ok)
+    src = np.flatnonzero(ok).astype(np.int32)
     x, y = uv[..., 0].ravel()[src], uv[..., 1].ravel()[src]
-    z, tol = z_all.ravel()[src], tolerance.ravel()[src]
-    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
-    cand_src, cand_q, cand_z, cand_d2, cand_tol = [], [], [], [], []
-    for dx in (0, 1):
-        for dy in (0, 1):
-            qx, qy = x0 + dx, y0 + dy
-            inside = (qx >= 0) & (qx < TW) & (qy >= 0) & (qy < TH)
-            cand_src.append(src[inside])
-            cand_q.append((qy * TW + qx)[inside])
-            cand_z.append(z[inside])
-            cand_d2.append(((qx - x) ** 2 + (qy - y) ** 2)[inside])
-            cand_tol.append(tol[inside])
-    c_src, c_q, c_z = np.concatenate(cand_src), np.concatenate(cand_q), np.concatenate(cand_z)
-    c_d2, c_tol = np.concatenate(cand_d2), np.concatenate(cand_tol)
-    zmin = np.full(TH * TW, np.inf)
+    z, tol = z_all.ravel()[src].astype(np.float32), tolerance.ravel()[src].astype(np.float32)
+    x0, y0 = np.floor(x).astype(np.int32), np.floor(y).astype(np.int32)
+    # The four candidates of every source pixel, stacked (4, n) and flattened (int32/float32:
+    # these arrays are the bulk of the work).
+    qx = x0[None] + np.array([0, 1, 0, 1], np.int32)[:, None]
+    qy = y0[None] + np.array([0, 0, 1, 1], np.int32)[:, None]
+    inside = ((qx >= 0) & (qx < TW) & (qy >= 0) & (qy < TH)).ravel()
+    c_q = (qy * np.int32(TW) + qx).ravel()[inside]
+    c_src = np.broadcast_to(src, qx.shape).ravel()[inside]
+    c_z = np.broadcast_to(z, qx.shape).ravel()[inside]
+    c_tol = np.broadcast_to(tol, qx.shape).ravel()[inside]
+    c_d2 = ((qx.astype(np.float32) - x.astype(np.float32)) ** 2
+            + (qy.astype(np.float32) - y.astype(np.float32)) ** 2).ravel()[inside]
+    zmin = np.full(TH * TW, np.inf, np.float32)
     np.minimum.at(zmin, c_q, c_z)
-    front = c_z <= zmin[c_q] * (1.0 + c_tol)
+    front = c_z <= zmin[c_q] * (1 + c_tol)
     f_src, f_q, f_d2 = c_src[front], c_q[front], c_d2[front]
-    best = np.full(TH * TW, np.inf)
+    best = np.full(TH * TW, np.inf, np.float32)
     np.minimum.at(best, f_q, f_d2)
     chosen = f_d2 == best[f_q]
-    winner = np.full(TH * TW, -1, np.int64)
+    winner = np.full(TH * TW, -1, np.int32)
     np.maximum.at(winner, f_q[chosen], f_src[chosen])  # exact ties: the larger source index
     hit = winner >= 0
-    source_uv = np.full((TH * TW, 2), np.nan, np.float32)
-    depth = np.zeros(TH * TW, np.float32)
-    w = winner[hit]
     q = np.flatnonzero(hit)
-    grid_q = np.stack([q % TW, q // TW], -1).astype(np.float64)
-    grid_p = np.stack([w % W, w // W], -1).astype(np.float64)
-    offset = grid_q - uv.reshape(-1, 2)[w]
-    jinv = inverse_jacobian(uv, source_depth, labels).reshape(-1, 2, 2)[w]
+    w = winner[q]
+    offset = np.stack([q % TW - uv[..., 0].ravel()[w], q // TW - uv[..., 1].ravel()[w]], -1)
+    jinv = inverse_jacobian(uv, smooth_x, smooth_y, at=w)
     correction = np.einsum("nij,nj->ni", jinv, offset)
-    norm = np.linalg.norm(correction, axis=-1, keepdims=True)
+    norm = np.sqrt((correction ** 2).sum(-1, keepdims=True))
     correction *= np.minimum(1.0, MAX_CORRECTION / np.maximum(norm, 1e-12))
-    source_uv[q] = grid_p + correction
+    source_uv = np.full((TH * TW, 2), np.nan, np.float32)
+    source_uv[q, 0] = w % W + correction[:, 0]
+    source_uv[q, 1] = w // W + correction[:, 1]
+    depth = np.zeros(TH * TW, np.float32)
     depth[q] = z_all.ravel()[w]
-    visible = np.zeros(H * W, bool)
-    near_q = np.rint(y).astype(np.int64) * TW + np.rint(x).astype(np.int64)
-    inside = (np.rint(x) >= 0) & (np.rint(x) < TW) & (np.rint(y) >= 0) & (np.rint(y) < TH)
+    rx, ry = np.rint(x).astype(np.int32), np.rint(y).astype(np.int32)
+    inside = (rx >= 0) & (rx < TW) & (ry >= 0) & (ry < TH)
     seen = np.zeros(len(src), bool)
-    seen[inside] = z[inside] <= zmin[near_q[inside]] * (1.0 + tol[inside])
+    seen[inside] = z[inside] <= zmin[(ry * np.int32(TW) + rx)[inside]] * (1 + tol[inside])
+    visible = np.zeros(H * W, bool)
     visible[src] = seen
     return Splat(source_uv.reshape(TH, TW, 2), depth.reshape(TH, TW), hit.reshape(TH, TW), visible.reshape(H, W))
 
@@ -188,7 +192,7 @@ def sample_image(image: np.ndarray, source_uv: np.ndarray) -> np.ndarray:
     return out
 
 
-def render_view(image: np.ndarray, view: Splat, inpaint_radius: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+def render_view(image: np.ndarray, view: Splat, inpaint_radius: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
     """The target image of a splat: (H, W, 3) uint8 with its holes filled by OpenCV's Telea
     inpainting, and the (H, W) mask of the inpainted pixels."""
     rendered = sample_image(image, view.source_uv)

@@ -11,7 +11,7 @@ from emr_infer.geometry.camera import Intrinsics, backproject, project
 from emr_infer.geometry.se3 import se3_log
 from emr_infer.synth.real_draws import EgoDraw, Mover, draw_ego, draw_movers, draw_response, road_mask
 from emr_infer.synth.real_pair import make_pair
-from emr_infer.synth.splat import splat
+from emr_infer.synth.splat import smooth_neighbours, splat
 
 FRAMES = Path(__file__).parents[3] / "samples" / "real_frames" / "kitti_raw_2011_09_26_unknown_drive"
 K = Intrinsics(100.0, 100.0, 79.5, 47.5)
@@ -144,7 +144,7 @@ def test_splat_keeps_the_nearest_of_two_points_on_one_pixel():
     uv = np.full((1, 2, 2), np.nan)
     uv[0, 0], uv[0, 1] = (3.0, 2.0), (3.0, 2.0)
     z = np.array([[9.0, 4.0]])
-    view = splat(uv, z, np.ones((1, 2), bool), z, np.array([[0, 1]]), size_wh=(6, 4))
+    view = splat(uv, z, np.ones((1, 2), bool), smooth_neighbours(z, np.array([[0, 1]])), size_wh=(6, 4))
     assert view.depth[2, 3] == 4.0
     assert view.visible.tolist() == [[False, True]]
     np.testing.assert_allclose(view.source_uv[2, 3], [1.0, 0.0])
