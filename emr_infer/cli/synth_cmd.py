@@ -217,6 +217,11 @@ def odometry_command(out: Path, seed: int, size_text: str, force: bool, jobs: in
                f"to {out}{_look_note(look, out)}")
 
 
+#: Largest --pairs and --jobs of ``from-real`` (a tree of a million pairs is terabytes already).
+MAX_PAIRS = 1_000_000
+MAX_JOBS = 64
+
+
 def parse_movers(text: str) -> tuple[int, int]:
     """``--movers MIN-MAX`` (or one count) as (MIN, MAX), 0 <= MIN <= MAX <= 8."""
     match = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", text)
@@ -270,6 +275,8 @@ def from_real_command(images: str, calib: str | None, intrinsics: str | None, ba
     _at_least("--pairs", pairs)
     _at_least("--seed", seed, 0)
     _at_least("--jobs", jobs)
+    if pairs > MAX_PAIRS or jobs > MAX_JOBS:
+        raise EmrError(f"--pairs is at most {MAX_PAIRS:,} and --jobs at most {MAX_JOBS}, got {pairs} and {jobs}")
     check_motion(motion)
     movers = parse_movers(movers_text)
     if not (np.isfinite(camera_height) and 0.2 <= camera_height <= 10.0):

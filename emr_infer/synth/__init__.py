@@ -9,6 +9,10 @@ and exact ground truth (:mod:`.sample`), written as KITTI trees (:mod:`.layouts`
 (:mod:`.variety`) draws a camera, street style and sun per drive and passes the images through a
 real camera's response (:mod:`.camera_look`); the default kitti look is KITTI's rig.
 
+``emr synth from-real`` (:mod:`.real_tree`) makes labelled pairs from real frames instead: a
+frame's depth (:mod:`.real_depth`), a drawn camera motion and movers (:mod:`.real_draws`), and
+frame t+1 forward-splatted with a z-buffer (:mod:`.splat`, :mod:`.real_pair`).
+
 Typical in-process use::
 
     from emr_infer.synth import render_pair, scene_flow_world

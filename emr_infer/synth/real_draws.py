@@ -11,8 +11,8 @@ the scale of the depth map that is the pair's truth. For ``--motion kitti`` (sca
   oncoming traffic approaching at 1-5 m a frame, a crosser moving 0.5-2 m sideways, or a car
   going the camera's way at its speed plus or minus 1.5 m (all in the world, i.e. camera t's
   frame, before the camera's own motion);
-- a region is a connected segment at near-constant depth above the road (a flood fill of the
-  log depth), or, where none is found, an ellipse or box lifted as a fronto-parallel layer in
+- a region is a compact connected segment at near-constant depth above the road (a flood fill
+  of the log depth that fills most of its bounding box), or, where none is found, an ellipse or box lifted as a fronto-parallel layer in
   front of what it covers;
 - frame t+1 passes through a mildly different camera response (exposure, gamma, white balance,
   vignetting, noise, sometimes blur and a JPEG round trip); frame t stays the real frame.
@@ -42,6 +42,8 @@ MOVER_DEPTH = (3.0, 40.0)
 SEGMENT_LOG_RANGE = 0.06
 #: A point this close (metres) to the road plane belongs to the road, never to a mover.
 ROAD_MARGIN = 0.3
+#: Least share of its bounding box a mover's region fills.
+MIN_FILL = 0.45
 #: Closest a mover may come to the camera at t+1, metres (its motion is halved until it holds).
 MOVER_CLEARANCE = 2.0
 
@@ -150,11 +152,16 @@ def _segment(log_depth: np.ndarray, blocked: np.ndarray, seed_uv: tuple[int, int
 
 
 def _region_ok(region: np.ndarray, area: tuple[float, float]) -> bool:
+    """A region of the allowed area share, narrower than 45 % of the image, that fills at least
+    :data:`MIN_FILL` of its bounding box with a box height 0.25-2 times its width (an object's
+    blob, not a band of facade or a tree line)."""
     share = region.mean()
     if not area[0] <= share <= area[1]:
         return False
-    cols = np.flatnonzero(region.any(0))
-    return cols.max() - cols.min() < 0.45 * region.shape[1]
+    cols, rows = np.flatnonzero(region.any(0)), np.flatnonzero(region.any(1))
+    width, height = cols.max() - cols.min() + 1, rows.max() - rows.min() + 1
+    fill = region.sum() / (width * height)
+    return width < 0.45 * region.shape[1] and fill >= MIN_FILL and 0.25 <= height / width <= 2.0
 
 
 def find_segment(depth: np.ndarray, road: np.ndarray, taken: np.ndarray, rng: np.random.Generator,

@@ -207,3 +207,66 @@ def test_a_tree_of_other_settings_is_not_resumed(tmp_path, frames):
                  "--pairs", 1, "--seed", 6, "--depth", frames[1])
     assert_user_error(result, "other settings (seed)")
     assert files(out) == before
+
+
+def test_a_video_and_a_frame_list_are_sources_too(tmp_path, frames):
+    images, depth = frames
+    paths = sorted(images.glob("*.png"))
+    writer = cv2.VideoWriter(str(tmp_path / "clip.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10, (414, 124))
+    for path in paths:  # MJPG wants an even height: the top 124 rows
+        writer.write(np.ascontiguousarray(cv2.imread(str(path))[:124]))
+    writer.release()
+    video_depth = tmp_path / "video_depth"
+    video_depth.mkdir()
+    for k, path in enumerate(paths):
+        np.save(video_depth / f"{k:06d}.npy", np.load(depth / f"{path.stem}.npy")[:124])
+    (tmp_path / "frames.txt").write_text("# two frames\n" + "".join(f"{p}\n" for p in paths[:2]))
+    for name, source, maps in (("video", tmp_path / "clip.avi", video_depth), ("list", tmp_path / "frames.txt", depth)):
+        out = tmp_path / name
+        result = run("--images", source, "--intrinsics", "240,240,203,57", "--out", out, "--pairs", 2,
+                     "--depth", maps)
+        assert result.exit_code == 0, result.output
+        record = json.loads((out / FROM_REAL_DATE / drive_name(1) / "emr_pair.json").read_text())
+        first = cv2.imread(str(out / FROM_REAL_DATE / drive_name(1) / "image_02" / "data" / "0000000000.png"))
+        if name == "video":
+            capture = cv2.VideoCapture(str(source))
+            for _ in range(record["source_frame"] + 1):
+                decoded = capture.read()[1]
+            capture.release()
+            assert record["source_frame"] == 2 and np.array_equal(first, decoded)
+        else:
+            assert record["source"] == str(paths[1]) and np.array_equal(first, cv2.imread(str(paths[1])))
+
+
+def test_size_resizes_frame_t_and_its_intrinsics(tmp_path, frames):
+    out = tree(tmp_path, frames, "--size", "207x63", pairs=1)
+    first = cv2.imread(str(out / FROM_REAL_DATE / drive_name(0) / "image_02" / "data" / "0000000000.png"))
+    source = json.loads((out / FROM_REAL_DATE / drive_name(0) / "emr_pair.json").read_text())["source"]
+    np.testing.assert_array_equal(first, cv2.resize(cv2.imread(source), (207, 63), interpolation=cv2.INTER_AREA))
+    fx, fy, cx, cy = np.loadtxt(INTRINSICS)
+    stored = read_exact(out / FROM_REAL_DATE / drive_name(0) / "emr_exact" / "0000000000.npz")["intrinsics"]
+    # f' = s f, c' = (c + 0.5) s - 0.5 with s = 207 / 414 = 0.5 and 63 / 125 = 0.504
+    np.testing.assert_allclose(stored, [fx * 0.5, fy * 0.504, (cx + 0.5) * 0.5 - 0.5, (cy + 0.5) * 0.504 - 0.5])
+
+
+def test_a_run_that_fails_midway_keeps_its_finished_pairs_for_the_rerun(tmp_path, frames, monkeypatch):
+    from emr_infer.synth import real_tree
+
+    reference = tree(tmp_path, frames, name="reference")
+    made = real_tree.make_source_pair
+
+    def fail_on_pair_2(settings, source, pair):
+        if pair == 2:
+            raise KeyboardInterrupt
+        return made(settings, source, pair)
+
+    monkeypatch.setattr(real_tree, "make_source_pair", fail_on_pair_2)
+    args = ("--images", frames[0], "--intrinsics", ",".join(map(str, np.loadtxt(INTRINSICS))),
+            "--out", tmp_path / "again", "--pairs", 3, "--seed", 5, "--depth", frames[1])
+    assert run(*args).exit_code != 0
+    kept = sorted(p.name for p in (tmp_path / "again" / FROM_REAL_DATE).glob("*_sync"))
+    assert kept == [drive_name(0), drive_name(1)]
+    assert not list((tmp_path / "again").glob(".emr_from_real*"))
+    monkeypatch.setattr(real_tree, "make_source_pair", made)
+    assert run(*args).exit_code == 0
+    assert files(tmp_path / "again") == files(reference)

@@ -177,3 +177,22 @@ def test_photometric_change_touches_frame_t1_only():
     assert np.array_equal(changed.left1, image) and np.array_equal(changed.right1, plain.right1)
     assert not np.array_equal(changed.left2, plain.left2)
     np.testing.assert_array_equal(changed.flow, plain.flow)
+
+
+def test_preview_tiles_the_pair_and_colours_the_occlusion_mask():
+    from emr_infer.synth.real_preview import OCCLUDED, VISIBLE, occlusion_colors, real_preview
+
+    depth = np.full((SIZE[1], SIZE[0]), 20.0)
+    depth[40:60, 70:90] = 5.0
+    mask = np.zeros(depth.shape, bool)
+    mask[40:60, 70:90] = True
+    mover = Mover(mask, "segment", "crossing", 0.0, np.array([0.4, 0.0, 0.0]), 0.0, np.array([0.0, 0.0, 5.0]))
+    made = pair_of(depth, ego(forward=0.5), movers=[mover])
+    picture = real_preview(made, labels=False)
+    assert picture.shape == (2 * SIZE[1], 2 * SIZE[0], 3)
+    away = ~(cv2.dilate(mask.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0)  # off the outline
+    np.testing.assert_array_equal(picture[:SIZE[1], :SIZE[0]][away], made.sample.left1[away])  # frame t
+    assert (picture[:SIZE[1], :SIZE[0]][mask & ~away] != made.sample.left1[mask & ~away]).any()
+    colors = occlusion_colors(made)
+    assert ((colors == VISIBLE).all(-1) == made.sample.noc_flow).all()
+    assert (colors == OCCLUDED).all(-1).any()
