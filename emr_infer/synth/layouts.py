@@ -139,7 +139,7 @@ def _no_tick() -> None:
     """A worker's ``tick``: its progress is counted by the parent, per item."""
 
 
-def _render_items(work: Callable[..., object], count: int, jobs: int, frames_each: int,
+def render_items(work: Callable[..., object], count: int, jobs: int, frames_each: int,
                   progress: Progress | None) -> list:
     """``work(i, tick)`` for i < ``count``, results in order; ``tick()`` after each frame.
     With ``jobs`` > 1 the items run on a pool of one-thread processes (``work`` must be a
@@ -187,7 +187,7 @@ def write_scene_flow_tree(out: str | os.PathLike, count: int, seed: int, size_wh
     size_wh, look = check_size(size_wh), check_look(look)
     training = Path(out) / "training"
     work = functools.partial(_write_scene_flow_pair, training, seed, size_wh, exact, look)
-    results = _render_items(work, count, jobs, 1, progress)
+    results = render_items(work, count, jobs, 1, progress)
     records = {f"{i:06d}": record for i, record in enumerate(results) if record is not None}
     _write_metadata(Path(out), "scene-flow", seed, size_wh, look, records)
     return Path(out)
@@ -289,7 +289,7 @@ def write_raw_tree(out: str | os.PathLike, drives: int, frames: int, seed: int,
     root = Path(out)
     names = [_raw_drive_name(d, look) for d in range(drives)]
     work = functools.partial(_write_raw_drive, root, frames, seed, size_wh, exact, look, speed_range)
-    results = _render_items(work, drives, jobs, frames, progress)
+    results = render_items(work, drives, jobs, frames, progress)
     records = {name: record for name, record in zip(names, results) if record is not None}
     _write_split_lists(root, names, frames)
     _write_metadata(root, "raw", seed, size_wh, look, records, speed_range)
@@ -341,7 +341,7 @@ def write_odometry_tree(out: str | os.PathLike, sequences: int, frames: int, see
     size_wh, look, speed_range = check_size(size_wh), check_look(look), check_speed_range(speed_range)
     root = Path(out)
     work = functools.partial(_write_odometry_sequence, root, frames, seed, size_wh, look, speed_range)
-    results = _render_items(work, sequences, jobs, frames, progress)
+    results = render_items(work, sequences, jobs, frames, progress)
     records = {f"{s:02d}": record for s, record in enumerate(results) if record is not None}
     _write_metadata(root, "odometry", seed, size_wh, look, records, speed_range)
     return root

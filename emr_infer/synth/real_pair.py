@@ -106,20 +106,17 @@ def make_pair(image: np.ndarray, depth: np.ndarray, K: Intrinsics, baseline: flo
     right2, _ = _view(X2 - shift, K, smooth)
     z2 = X2[..., 2]
     valid = np.isfinite(z2) & (z2 > NEAR)
-    images = {}
-    inpainted = None
-    for name, view in (("left2", left2), ("right1", right1), ("right2", right2)):
-        rendered, holes = render_view(image, view)
-        if response is not None and name != "right1":
-            rendered = develop(rendered, response, noise_rng)
-        images[name] = rendered
-        if name == "left2":
-            inpainted = holes
+    left2_image, inpainted = render_view(image, left2)
+    right1_image, _ = render_view(image, right1)
+    right2_image, _ = render_view(image, right2)
+    if response is not None:  # frame t+1's camera, both views; frame t keeps the real colours
+        left2_image = develop(left2_image, response, noise_rng)
+        right2_image = develop(right2_image, response, noise_rng)
     flow = np.where(valid[..., None], uv2 - pixel_grid(H, W), 0.0)
     registered = np.where(valid, z2, 0.0)
     noc_flow = valid & left2.visible
     sample = SynthSample(
-        left1=np.ascontiguousarray(image), right1=images["right1"], left2=images["left2"], right2=images["right2"],
+        left1=np.ascontiguousarray(image), right1=right1_image, left2=left2_image, right2=right2_image,
         depth1=depth1, depth2=_depth_on_target(left2, np.where(valid, z2, 0.0)), depth2_registered=registered,
         disp0=depth_to_disparity(depth1, K.fx, baseline), disp1=depth_to_disparity(registered, K.fx, baseline),
         flow=flow, scene_flow=np.where(valid[..., None], X2 - X1, 0.0), valid=valid,

@@ -14,8 +14,9 @@ read it unchanged), one two-frame drive per pair::
         emr_pair.json                                this pair's record
     <out>/preview/NNNNNN.png                         with --preview (:mod:`.real_preview`)
 
-The npz holds the keys of ``--exact`` (its float maps stored uncompressed) plus ``depth2_valid`` (frame t+1 pixels a surface was
-splatted to) and ``inpainted`` (frame t+1 pixels whose colour was inpainted).
+The npz holds the keys of ``--exact`` (its float maps stored uncompressed) plus ``depth2_valid``
+(frame t+1 pixels a surface was splatted to) and ``inpainted`` (frame t+1 pixels whose colour
+was inpainted).
 
 Pair i draws from ``numpy.random.default_rng([seed, 3, i])`` (its sensor noise from
 ``[seed, 3, i, 1]``) and uses source frame ``floor((i + 0.5) F / N)`` of F frames for N <= F
@@ -30,6 +31,7 @@ from __future__ import annotations
 import functools
 import json
 import os
+import re
 import shutil
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -45,7 +47,7 @@ from emr_infer.kitti.calib import write_calib_cam_to_cam
 from emr_infer.report.visualize import write_rgb_png
 from emr_infer.runtime.images import IMAGE_SUFFIXES, LIST_SUFFIXES, load_image
 from emr_infer.synth.exact import exact_arrays, write_npz
-from emr_infer.synth.layouts import METADATA, _render_items, projections
+from emr_infer.synth.layouts import METADATA, render_items, projections
 from emr_infer.synth.real_depth import DEPTH_SOURCES, depth_file, read_depth_file, resize_depth, stereo_depth
 from emr_infer.synth.real_draws import check_motion, draw_ego, draw_movers, draw_response, response_record
 from emr_infer.synth.real_pair import RealPair, make_pair
@@ -63,15 +65,11 @@ WORK = ".emr_from_real"
 
 @dataclass(frozen=True)
 class SourceFrame:
-    """One real frame: the file read (``index`` of a video when it is one) and its label."""
+    """One real frame: its file (a video's frame ``index`` when ``video``) and its index in the source."""
 
     path: str
     index: int
     video: bool = False
-
-    @property
-    def label(self) -> str:
-        return f"{Path(self.path).name}#{self.index}" if self.video else Path(self.path).name
 
     @property
     def stem(self) -> str:
@@ -79,8 +77,7 @@ class SourceFrame:
 
 
 def _natural(path: Path) -> list[object]:
-    import re
-
+    """Sort key of natural order (``frame2`` before ``frame10``)."""
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", path.name)]
 
 
@@ -176,7 +173,8 @@ def resize_frame(image: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
 
 
 def read_frame(frame: SourceFrame) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of a source frame (EmrError naming it when unreadable)."""
+    """(H, W, 3) uint8 RGB of a source frame (EmrError naming it when unreadable); a video is
+    decoded from its start (exact for every codec, where seeking is not)."""
     if not frame.video:
         return load_image(frame.path)
     capture = cv2.VideoCapture(frame.path)
@@ -216,8 +214,7 @@ def used_frames(frames: list[SourceFrame], pairs: int) -> list[SourceFrame]:
     return [frames[k] for k in sorted({frame_index(i, pairs, len(frames)) for i in range(pairs)})]
 
 
-def check_frames(frames: list[SourceFrame], right: dict[str, SourceFrame] | None, depth: str,
-                 progress: Callable[[int, int], None] | None = None) -> tuple[int, int]:
+def check_frames(frames: list[SourceFrame], right: dict[str, SourceFrame] | None, depth: str) -> tuple[int, int]:
     """Decode every frame (and right frame, and depth map) once: all readable and of one size.
     Returns that size (W, H).
 
@@ -226,7 +223,7 @@ def check_frames(frames: list[SourceFrame], right: dict[str, SourceFrame] | None
             a missing or unusable depth map.
     """
     size = _video_size(frames) if frames[0].video else None
-    for k, frame in enumerate(frames):
+    for frame in frames:
         if not frame.video:
             image = load_image(frame.path)
             shape = (image.shape[1], image.shape[0])
@@ -241,8 +238,6 @@ def check_frames(frames: list[SourceFrame], right: dict[str, SourceFrame] | None
                                f"its left frame {size[0]}x{size[1]}")
         if depth not in DEPTH_SOURCES:
             read_depth_file(depth_file(Path(depth), frame.stem), size)
-        if progress:
-            progress(k + 1, len(frames))
     return size
 
 
@@ -430,7 +425,7 @@ def write_from_real_tree(out: str | os.PathLike, settings: FromRealSettings, fra
         if not resume:
             atomic_write_text(root / METADATA, _metadata(settings, None))
         work = functools.partial(_write_todo, root, settings, tuple(frames), preview, todo)
-        _render_items(work, len(todo), jobs, 1, progress)
+        render_items(work, len(todo), jobs, 1, progress)
     except BaseException:
         if created and not complete_pairs(root, settings.pairs):
             shutil.rmtree(root, ignore_errors=True)
