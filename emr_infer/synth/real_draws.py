@@ -14,8 +14,10 @@ the scale of the depth map that is the pair's truth. For ``--motion kitti`` (sca
 - a region is a compact connected segment at near-constant depth above the road (a flood fill
   of the log depth that fills most of its bounding box), or, where none is found, an ellipse or box lifted as a fronto-parallel layer in
   front of what it covers;
-- frame t+1 passes through a mildly different camera response (exposure, gamma, white balance,
-  vignetting, noise, sometimes blur and a JPEG round trip); frame t stays the real frame.
+- frame t+1 passes through a mildly different camera response, of the size by which one
+  camera's consecutive frames differ (exposure within 3 %, gamma and white balance within 2 %,
+  vignetting up to 5 % at the corners, noise up to 1.5 levels, a fifth of the pairs a slight blur
+  and a fifth a JPEG round trip); frame t stays the real frame.
 """
 
 from __future__ import annotations
@@ -264,10 +266,10 @@ def draw_movers(depth: np.ndarray, K: Intrinsics, camera_height: float, ego: Ego
 def draw_response(rng: np.random.Generator) -> CameraResponse:
     """The mild camera response of frame t+1 (module docstring)."""
     return CameraResponse(
-        exposure=float(np.exp(rng.uniform(np.log(0.95), np.log(1.05)))),
-        gamma=float(rng.uniform(0.97, 1.03)),
-        white_balance=tuple(float(g) for g in rng.uniform(0.98, 1.02, 3)),
-        vignetting=float(rng.uniform(0.0, 0.08)),
+        exposure=float(np.exp(rng.uniform(np.log(0.97), np.log(1.03)))),
+        gamma=float(rng.uniform(0.98, 1.02)),
+        white_balance=tuple(float(g) for g in rng.uniform(0.985, 1.015, 3)),
+        vignetting=float(rng.uniform(0.0, 0.05)),
         shot_noise=0.0,
         read_noise=float(rng.uniform(0.0, 0.006)),
         blur=float(rng.uniform(0.3, 0.6)) if rng.uniform() < 0.2 else 0.0,

@@ -13,8 +13,9 @@ pixel q the nearest surface wins:
 
 The winner's source position is refined to first order, ``s(q) = p + J_p^-1 (q - x_p)`` with
 ``J_p`` the local Jacobian of the mapping p -> x_p (identity across depth or object edges),
-and the target image is ``I_t`` sampled bilinearly at ``s(q)``: the rendered view and the
-mapping agree to sub-pixel accuracy, so warping the rendered view back by the flow gives the
+and the target image is ``I_t`` sampled at ``s(q)`` by bicubic interpolation (a bilinear one
+would blur every rendered view against the real frame): the rendered view and the mapping agree
+to sub-pixel accuracy, so warping the rendered view back by the flow gives the
 source frame on the visible pixels. Target pixels that no candidate reaches are holes (the
 caller inpaints the image there, never a label).
 
@@ -184,10 +185,10 @@ def splat(target_uv: np.ndarray, target_depth: np.ndarray, usable: np.ndarray,
 
 
 def sample_image(image: np.ndarray, source_uv: np.ndarray) -> np.ndarray:
-    """(H, W, C) ``image`` sampled bilinearly at ``source_uv`` (H', W', 2); holes (NaN) give 0."""
+    """(H, W, C) ``image`` sampled bicubically at ``source_uv`` (H', W', 2); holes (NaN) give 0."""
     holes = ~np.isfinite(source_uv).all(-1)
     maps = np.where(holes[..., None], -10.0, source_uv).astype(np.float32)
-    out = cv2.remap(image, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out = cv2.remap(image, maps[..., 0], maps[..., 1], cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
     out[holes] = 0
     return out
 
