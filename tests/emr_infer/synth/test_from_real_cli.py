@@ -32,7 +32,7 @@ def frames(tmp_path_factory):
     depth.mkdir()
     fx, fy, cx, cy = np.loadtxt(INTRINSICS)
     v = np.arange(125, dtype=np.float64)[:, None]
-    for k, path in enumerate(sorted(images.glob("*.png"))):
+    for k, path in enumerate(sorted(images.glob("*.jpg"))):
         plane = np.where(v > cy + 2, fy * 1.65 / np.maximum(v - cy, 1e-9), 30.0 + k)
         np.save(depth / f"{path.stem}.npy", np.broadcast_to(plane, (125, 414)).astype(np.float32))
     return images, depth
@@ -104,9 +104,9 @@ def test_model_depth_is_the_default(tmp_path, frames):
 def test_stereo_depth_reads_the_right_frames(tmp_path, frames):
     right = tmp_path / "right"
     right.mkdir()
-    for path in frames[0].glob("*.png"):  # the left frame 8 px to the left: disparity 8 everywhere
+    for path in frames[0].glob("*.jpg"):  # the left frame 8 px to the left: disparity 8 everywhere
         image = cv2.imread(str(path))
-        cv2.imwrite(str(right / path.name), np.concatenate([image[:, 8:], image[:, -8:]], 1))
+        cv2.imwrite(str(right / f"{path.stem}.png"), np.concatenate([image[:, 8:], image[:, -8:]], 1))
     out = tmp_path / "stereo"
     result = run("--images", frames[0], "--calib", INTRINSICS, "--out", out, "--pairs", 1, "--depth", "stereo",
                  "--right", right, "--movers", "0")
@@ -130,27 +130,27 @@ def bad(tmp_path, frames):
         return ["--images", path, *base]
 
     def copy(path, n=2):
-        for src in sorted(images.glob("*.png"))[:n]:
+        for src in sorted(images.glob("*.jpg"))[:n]:
             shutil.copy(src, path / src.name)
 
     def one_frame_video(path):
         writer = cv2.VideoWriter(str(path / "clip.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10, (414, 125))
-        writer.write(cv2.imread(str(next(images.glob("*.png")))))
+        writer.write(cv2.imread(str(next(images.glob("*.jpg")))))
         writer.release()
 
     def truncated(path):
         copy(path)
-        first = sorted(path.glob("*.png"))[0]
+        first = sorted(path.glob("*.jpg"))[0]
         first.write_bytes(first.read_bytes()[:5000])
 
     def other_size(path):
         copy(path)
-        first = sorted(path.glob("*.png"))[1]
+        first = sorted(path.glob("*.jpg"))[1]
         cv2.imwrite(str(first), cv2.resize(cv2.imread(str(first)), (400, 125)))
 
     def garbage(path):
         copy(path)
-        (sorted(path.glob("*.png"))[0]).write_bytes(b"not an image at all")
+        (sorted(path.glob("*.jpg"))[0]).write_bytes(b"not an image at all")
 
     cases = {
         "empty folder": (folder("empty", lambda p: None), "holds 0 frame(s)"),
@@ -161,7 +161,7 @@ def bad(tmp_path, frames):
         "no calibration": (["--images", images, "--out", out, "--pairs", 2], "--calib FILE or --intrinsics"),
         "missing calibration": (["--images", images, "--calib", tmp_path / "nope.txt", "--out", out, "--pairs", 2],
                                 "calibration file not found"),
-        "malformed calibration": (["--images", images, "--calib", images / "0000000010.png", "--out", out,
+        "malformed calibration": (["--images", images, "--calib", images / "0000000010.jpg", "--out", out,
                                    "--pairs", 2], "calibration file"),
         "right folder that does not match": (["--images", images, *base[:6], "--depth", "stereo", "--right",
                                               tmp_path], "has no frame"),
@@ -211,7 +211,7 @@ def test_a_tree_of_other_settings_is_not_resumed(tmp_path, frames):
 
 def test_a_video_and_a_frame_list_are_sources_too(tmp_path, frames):
     images, depth = frames
-    paths = sorted(images.glob("*.png"))
+    paths = sorted(images.glob("*.jpg"))
     writer = cv2.VideoWriter(str(tmp_path / "clip.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10, (414, 124))
     for path in paths:  # MJPG wants an even height: the top 124 rows
         writer.write(np.ascontiguousarray(cv2.imread(str(path))[:124]))

@@ -151,7 +151,7 @@ def test_splat_keeps_the_nearest_of_two_points_on_one_pixel():
 
 
 def test_movers_are_disjoint_regions_off_the_road():
-    frame = cv2.imread(str(FRAMES / "0000000040.png"))[..., ::-1]
+    frame = cv2.imread(str(FRAMES / "0000000040.jpg"))[..., ::-1]
     H, W = frame.shape[:2]
     k = Intrinsics(*np.loadtxt(FRAMES / "intrinsics.txt"))
     v = np.arange(H, dtype=np.float64)[:, None]

@@ -187,7 +187,7 @@ def from_real_tree(tmp_path_factory):
     fx, fy, cx, cy = np.loadtxt(frames_dir / "intrinsics.txt")
     v = np.arange(125, dtype=np.float64)[:, None]
     (root / "depth").mkdir()
-    for path in frames_dir.glob("*.png"):
+    for path in frames_dir.glob("*.jpg"):
         plane = np.where(v > cy + 2, fy * 1.65 / np.maximum(v - cy, 1e-9), 30.0)
         np.save(root / "depth" / f"{path.stem}.npy", np.broadcast_to(plane, (125, 414)))
     settings = FromRealSettings(images=str(frames_dir), intrinsics=(fx, fy, cx, cy), baseline=0.54, pairs=2, seed=3,
