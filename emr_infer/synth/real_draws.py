@@ -11,9 +11,10 @@ the scale of the depth map that is the pair's truth. For ``--motion kitti`` (sca
   oncoming traffic approaching at 1-5 m a frame, a crosser moving 0.5-2 m sideways, or a car
   going the camera's way at its speed plus or minus 1.5 m (all in the world, i.e. camera t's
   frame, before the camera's own motion);
-- a region is a compact connected segment at near-constant depth above the road (a flood fill
-  of the log depth that fills most of its bounding box), or, where none is found, an ellipse or box lifted as a fronto-parallel layer in
-  front of what it covers;
+- a region is, for half of the movers where one is found, a compact connected segment at
+  near-constant depth above the road (a flood fill of the log depth that fills most of its
+  bounding box); otherwise an ellipse or box lifted as a fronto-parallel layer in front of what
+  it covers;
 - frame t+1 passes through a mildly different camera response, of the size by which one
   camera's consecutive frames differ (exposure within 3 %, gamma and white balance within 2 %,
   vignetting up to 5 % at the corners, noise up to 1.5 levels, a fifth of the pairs a slight blur

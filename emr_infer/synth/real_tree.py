@@ -15,8 +15,9 @@ read it unchanged), one two-frame drive per pair::
     <out>/preview/NNNNNN.png                         with --preview (:mod:`.real_preview`)
 
 The npz holds the keys of ``--exact`` (its float maps stored uncompressed) plus ``depth2_valid``
-(frame t+1 pixels a surface was splatted to) and ``inpainted`` (frame t+1 pixels whose colour
-was inpainted).
+(frame t+1 pixels a surface was splatted to), ``inpainted`` (frame t+1 pixels whose colour
+was inpainted) and ``depth_source`` ("model", "stereo" or "file": a trainer may want a model's
+depth to supervise the motion but not the depth network).
 
 Pair i draws from ``numpy.random.default_rng([seed, 3, i])`` (its sensor noise from
 ``[seed, 3, i, 1]``) and uses source frame ``floor((i + 0.5) F / N)`` of F frames for N <= F
@@ -294,11 +295,13 @@ def drive_name(pair: int) -> str:
     return f"{FROM_REAL_DATE}_drive_{pair:04d}_sync"
 
 
-def pair_arrays(pair: RealPair) -> dict[str, np.ndarray]:
-    """The npz of a pair: the ``--exact`` keys plus ``depth2_valid`` and ``inpainted``."""
+def pair_arrays(pair: RealPair, depth_source: str = "model") -> dict[str, np.ndarray]:
+    """The npz of a pair: the ``--exact`` keys plus ``depth2_valid``, ``inpainted`` and
+    ``depth_source`` ((1,) str once written: "model", "stereo" or "file")."""
     arrays = exact_arrays(pair.sample)
     arrays["depth2_valid"] = np.asarray(pair.depth2_valid, bool)
     arrays["inpainted"] = np.asarray(pair.inpainted, bool)
+    arrays["depth_source"] = np.array(depth_source)
     return arrays
 
 
@@ -340,7 +343,8 @@ def _write_pair(root: Path, settings: FromRealSettings, frames: tuple[SourceFram
         for camera, (first, second) in (("image_02", (s.left1, s.left2)), ("image_03", (s.right1, s.right2))):
             write_rgb_png(drive / camera / "data" / "0000000000.png", first)
             write_rgb_png(drive / camera / "data" / "0000000001.png", second)
-        write_npz(drive / "emr_exact" / "0000000000.npz", pair_arrays(made), store_floats=True)
+        write_npz(drive / "emr_exact" / "0000000000.npz", pair_arrays(made, record["depth"]["source"]),
+                  store_floats=True)
         atomic_write_text(drive / PAIR_RECORD, json.dumps(record, indent=1) + "\n")
         if preview:
             from emr_infer.synth.real_preview import real_preview
@@ -389,10 +393,11 @@ def check_out(out: Path, settings: FromRealSettings) -> bool:
     try:
         meta = json.loads((out / METADATA).read_text())
     except (OSError, ValueError):
-        raise EmrError(f"--out {out} is not empty and is not an `{GENERATOR}` tree; give an empty or new folder") from None
-    if not isinstance(meta, dict) or meta.get("generator") != GENERATOR:
-        raise EmrError(f"--out {out} holds another tree ({meta.get('generator', 'unknown') if isinstance(meta, dict) else 'unknown'}); "
-                       f"give an empty or new folder")
+        meta = None
+    if not isinstance(meta, dict):
+        raise EmrError(f"--out {out} is not empty and is not an `{GENERATOR}` tree; give an empty or new folder")
+    if meta.get("generator") != GENERATOR:
+        raise EmrError(f"--out {out} holds another tree ({meta.get('generator', 'unknown')}); give an empty or new folder")
     if meta.get("settings") != settings.record():
         changed = sorted(k for k, v in settings.record().items() if meta.get("settings", {}).get(k) != v)
         raise EmrError(f"--out {out} holds an `{GENERATOR}` tree made with other settings ({', '.join(changed)}); "

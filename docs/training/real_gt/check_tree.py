@@ -61,7 +61,8 @@ def main() -> None:
     rows = [pair_figures(d) for d in drives]
     if args.json:
         args.json.write_text(json.dumps({d.name: r for d, r in zip(drives, rows)}, indent=1) + "\n")
-    print(f"{args.tree}: {len(rows)} pairs, {sum(f.stat().st_size for f in args.tree.rglob('*') if f.is_file()) / 2**30:.2f} GiB")
+    size = sum(f.stat().st_size for f in args.tree.rglob("*") if f.is_file())
+    print(f"{args.tree}: {len(rows)} pairs, {size / 2**30:.2f} GiB")
     print("| figure | min | median | max |")
     print("|---|---:|---:|---:|")
     for name in rows[0]:

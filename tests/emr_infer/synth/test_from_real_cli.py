@@ -73,6 +73,7 @@ def test_writes_a_raw_tree_the_trainer_reads(tmp_path, frames):
         assert np.array_equal(first, cv2.imread(record["source"])), "frame t must be the real frame"
         arrays = read_exact(out / FROM_REAL_DATE / drive / "emr_exact" / "0000000000.npz")
         assert arrays["flow"].shape == (125, 414, 2) and arrays["depth2_valid"].dtype == bool
+        assert arrays["depth_source"].tolist() == ["file"]
         assert len(arrays["object_ids"]) == len(record["movers"]) >= 1
         assert (out / "preview" / f"{i:06d}.png").is_file()
 
@@ -98,6 +99,7 @@ def test_model_depth_is_the_default(tmp_path, frames):
     record = json.loads((out / FROM_REAL_DATE / drive_name(0) / "emr_pair.json").read_text())
     assert record["depth"]["source"] == "model" and record["depth"]["camera_height_m"] == 1.65
     arrays = read_exact(out / FROM_REAL_DATE / drive_name(0) / "emr_exact" / "0000000000.npz")
+    assert arrays["depth_source"].tolist() == ["model"]
     assert (arrays["depth1"] >= 1.0).all() and arrays["valid"].mean() > 0.5
 
 
