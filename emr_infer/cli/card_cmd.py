@@ -2,8 +2,9 @@
 
 Scores the model, the model at KITTI's camera height, zero flow, constant depth and DIS flow
 (:mod:`emr_infer.report.model_card`)
-on a held-out synthetic KITTI Scene Flow tree (given, or rendered into a temporary folder) and on the real
-KITTI samples (``--odometry-frames`` shortens the sequence-01 drift run); prints a table, and
+on a held-out synthetic KITTI Scene Flow tree (given, or rendered into a temporary folder), on the real
+KITTI samples (``--odometry-frames`` shortens the sequence-01 drift run) and, with ``--from-real``, on a
+held-out ``emr synth from-real`` tree; prints a table, and
 optionally writes the flat key set as JSON (``--json``) and the MODEL.md accuracy section as
 Markdown (``--markdown``).
 """
@@ -56,6 +57,8 @@ def _table(result: CardResult) -> Table:
 @click.option("--size", "size", default=None, help="WxH of the rendered pairs (default 1242x375).")
 @click.option("--real-samples", type=click.Path(path_type=Path), default=None,
               help="KITTI samples folder (default: the repository's samples/kitti when present).")
+@click.option("--from-real", "from_real", type=click.Path(path_type=Path), default=None,
+              help="Also score a held-out `emr synth from-real` tree (flow by motion band, ego-motion).")
 @click.option("--threads", type=int, default=None, help="onnxruntime threads.")
 @click.option("--odometry-frames", type=int, default=None,
               help="Frames of odometry sequence 01 to score for the drift (default all 51).")
@@ -63,8 +66,8 @@ def _table(result: CardResult) -> Table:
 @click.option("--markdown", "markdown_path", type=click.Path(path_type=Path), default=None,
               help="Write the MODEL.md accuracy section.")
 def card(model: str | None, synthetic_tree: Path | None, count: int | None, seed: int | None, size: str | None,
-         real_samples: Path | None, threads: int | None, odometry_frames: int | None, json_path: Path | None,
-         markdown_path: Path | None) -> None:
+         real_samples: Path | None, from_real: Path | None, threads: int | None, odometry_frames: int | None,
+         json_path: Path | None, markdown_path: Path | None) -> None:
     """Score MODEL and the trivial baselines for the model card."""
     from emr_infer.report import card_sets, model_card
     from emr_infer.report.bench import parse_size
@@ -82,7 +85,7 @@ def card(model: str | None, synthetic_tree: Path | None, count: int | None, seed
     console = Console(stderr=True)
     with warnings_to_stderr():
         result = model_card.build_card(
-            model, synthetic_tree=synthetic_tree, real_samples=real_samples,
+            model, synthetic_tree=synthetic_tree, real_samples=real_samples, from_real=from_real,
             count=card_sets.SYNTH_COUNT if count is None else count,
             seed=card_sets.SYNTH_SEED if seed is None else seed,
             size_wh=card_sets.SYNTH_SIZE if size is None else parse_size(size), threads=threads,

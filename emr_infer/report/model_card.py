@@ -44,6 +44,7 @@ from pathlib import Path
 
 from emr_infer.conventions import KITTI_CAMERA_HEIGHT
 from emr_infer.metrics.sceneflow import METRICS, REGIONS
+from emr_infer.report.card_from_real import FLOW_BANDS, evaluate_from_real, tree_pairs
 from emr_infer.report.card_sets import (DRIFT_FRAMES, ODOMETRY_FRAMES, SYNTH_COUNT, SYNTH_SEED,
                                         SYNTH_SIZE, evaluate_real_disparity, evaluate_real_drift,
                                         evaluate_real_flow, evaluate_real_odometry,
@@ -75,7 +76,8 @@ class CardResult:
 
 
 def build_card(model: str | os.PathLike, *, synthetic_tree: str | os.PathLike | None = None,
-               real_samples: str | os.PathLike | None = None, count: int = SYNTH_COUNT, seed: int = SYNTH_SEED,
+               real_samples: str | os.PathLike | None = None, from_real: str | os.PathLike | None = None,
+               count: int = SYNTH_COUNT, seed: int = SYNTH_SEED,
                size_wh: tuple[int, int] = SYNTH_SIZE, threads: int | None = None, drift_frames: int = DRIFT_FRAMES,
                progress: Callable[[str], None] = lambda stage: None) -> CardResult:
     """Score ``model`` and the baselines on the synthetic tree and (if given) the real samples.
@@ -85,6 +87,8 @@ def build_card(model: str | os.PathLike, *, synthetic_tree: str | os.PathLike | 
         synthetic_tree: a Scene Flow tree; None renders ``count`` pairs of ``seed`` at ``size_wh``
             into a temporary folder (removed afterwards).
         real_samples: the KITTI samples folder (:func:`resolve_samples`); None skips the real sets.
+        from_real: a held-out ``emr synth from-real`` tree (:mod:`emr_infer.report.card_from_real`);
+            None skips that set.
         threads: onnxruntime threads.
         drift_frames: frames of sequence 01 scored by :func:`evaluate_real_drift` (default all 51).
         progress: called with the name of each stage as it starts.
@@ -93,6 +97,8 @@ def build_card(model: str | os.PathLike, *, synthetic_tree: str | os.PathLike | 
         EmrError: a missing model, tree or sample file.
     """
     samples = resolve_samples(real_samples) if real_samples is not None else None
+    if from_real is not None:
+        tree_pairs(from_real)  # fail before the long sets
     predictor = Predictor(model, threads=threads)
     predictor.wait_optimised()  # every pair on the optimised graph: the same card warm or cold
     if synthetic_tree is None:
@@ -115,6 +121,9 @@ def build_card(model: str | os.PathLike, *, synthetic_tree: str | os.PathLike | 
         metrics.update(_rig_scaled(model, threads, samples, drift_frames))
         notes.append(FLOW_GT_NOTE)
         notes.append("000046: the samples hold no frame 11, so the model sees frame 10 twice")
+    if from_real is not None:
+        progress("held-out from-real tree")
+        metrics.update(evaluate_from_real(predictor, from_real))
     if "synthetic.model.t_err_pct_mean" not in metrics:
         notes.append("synthetic tree has no emr_exact/ ground truth: no synthetic ego-motion error")
     return CardResult(str(model), predictor.info.sha256, metrics, tuple(notes))
@@ -131,6 +140,7 @@ def _rig_scaled(model: str | os.PathLike, threads: int | None, samples: Path, dr
 
 
 DRIFT_TITLE = "KITTI odometry 01 (grey image_0)"
+FROM_REAL_TITLE = "held-out from-real tree (flows at KITTI width)"
 #: Table rows: (set title, metric label, key suffix). Units: percent unless the label says.
 CARD_ROWS: tuple[tuple[str, str, str], ...] = (
     *(("synthetic", f"{m}-{r} %", f"synthetic.{{}}.{m}-{r}") for m in METRICS for r in REGIONS),
@@ -154,6 +164,11 @@ CARD_ROWS: tuple[tuple[str, str, str], ...] = (
         ("end rotation error deg", "drift_r_deg"), ("least-squares scale", "scale"),
         ("end drift m (scale aligned)", "drift_scaled_m"),
         ("end drift % of path (scale aligned)", "drift_scaled_pct"))),
+    *((FROM_REAL_TITLE, label, f"from_real.{{}}.{key}") for label, key in (
+        ("Fl-all % (valid)", "Fl-all"), ("Fl-noc % (seen at t+1)", "Fl-noc"), ("EPE px", "EPE"),
+        *((f"Fl % (true {name} px)", f"Fl-{name}") for name in FLOW_BANDS),
+        *((f"length ratio (true {name} px)", f"len_ratio-{name}") for name in FLOW_BANDS),
+        ("ego t err % (mean)", "t_err_pct_mean"), ("ego r err deg (mean)", "r_err_deg_mean"))),
 )
 
 
@@ -181,6 +196,11 @@ def to_markdown(result: CardResult) -> str:
     if pairs is not None:
         lines.append(f"Synthetic: {int(pairs)} held-out pairs of a KITTI Scene Flow 2015 tree (occ GT); "
                      f"constant depth {result.metrics['synthetic.constant_depth_m']:.2f} m.")
+    from_real = result.metrics.get("from_real.pairs")
+    if from_real is not None:
+        lines.append(f"From-real: {int(from_real)} held-out pairs of an `emr synth from-real` tree (frame t real, t+1 "
+                     "rendered, labels exact for the pair), flows scored at KITTI width; length ratio: summed "
+                     "predicted over summed true flow length in each band of true length.")
     odometry = result.metrics.get("kitti_odom01.pairs")
     if odometry is not None:
         lines.append(f"Odometry 01: {int(odometry)} consecutive pairs of the grey camera from frame 0, GT path "
