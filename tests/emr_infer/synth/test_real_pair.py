@@ -196,3 +196,24 @@ def test_preview_tiles_the_pair_and_colours_the_occlusion_mask():
     colors = occlusion_colors(made)
     assert ((colors == VISIBLE).all(-1) == made.sample.noc_flow).all()
     assert (colors == OCCLUDED).all(-1).any()
+
+
+def test_a_turn_to_the_right_moves_the_scene_left():
+    # yaw = atan(0.1) about the camera's y (down) axis: a point straight ahead ends up at
+    # x/z = -0.1 in camera t+1, i.e. fx * 0.1 = 10 px left of the principal point.
+    draw = ego(yaw=float(np.arctan(0.1)))
+    T = draw.T_ego
+    X2 = T[:3, :3] @ np.array([0.0, 0.0, 10.0]) + T[:3, 3]
+    assert X2[0] / X2[2] == pytest.approx(-0.1)
+    depth = np.full((SIZE[1], SIZE[0]), 10.0)
+    flow = pair_of(depth, draw).sample.flow
+    # Pixel u = 79 looks along x/z = -0.005; after the turn tan(a - b) = (-0.005 - 0.1) / (1 - 0.0005)
+    # = -0.105053, so it lands at 79.5 - 10.5053 = 68.9947.
+    assert flow[47, 79, 0] + 79.0 == pytest.approx(79.5 + 100.0 * (-0.105 / 0.9995), abs=1e-9)
+
+
+def test_a_mover_turns_about_its_centroid_and_then_translates():
+    mover = Mover(np.zeros((2, 2), bool), "layer", "crossing", 8.0, np.array([1.0, 0.0, -2.0]), 0.3,
+                  np.array([2.0, 1.0, 8.0]))
+    M = mover.world_motion
+    np.testing.assert_allclose(M[:3, :3] @ mover.centroid + M[:3, 3], mover.centroid + [1.0, 0.0, -2.0])
