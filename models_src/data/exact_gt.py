@@ -6,7 +6,10 @@ one into the maps the supervised stage reads (all on the frame-t left view, sour
 
 - ``depth1``, ``depth2``: (H, W) metres of frames t and t+1 (each on its own pixels), 0 where
   the ray meets no surface (sky); -1 (no target) on the frame-t+1 pixels a file marks as
-  holding no surface (``depth2_valid`` False: the inpainted pixels of ``emr synth from-real``);
+  holding no surface (``depth2_valid`` False: the inpainted pixels of ``emr synth from-real``),
+  and on every pixel of a pair whose depth came from a depth model (``depth_source`` "model"):
+  such a depth may supervise the motion it was moved by, but the depth network would only
+  learn the model's own errors back from it;
 - ``flow``: (H, W, 2) pixels and ``flow_valid``: (H, W) the pixels with a flow target (a
   surface whose point lies in front of the t+1 camera, KITTI's "occ" set);
 - ``twist``: (H, W, 6) ``Log T`` of each pixel's SE3 motion, [tau (m), phi (rad)], camera t
@@ -49,6 +52,8 @@ _MIRROR_TWIST = np.array([-1.0, 1.0, 1.0, 1.0, -1.0, -1.0], np.float32)
 _MIRROR = np.diag([-1.0, 1.0, 1.0, 1.0])
 #: Depth target of a pixel without one (a negative depth; 0 is the sky).
 NO_DEPTH = -1.0
+#: ``depth_source`` of a pair whose depth a depth model predicted (``emr synth from-real --depth model``).
+MODEL_DEPTH = "model"
 MAPS = ("depth1", "depth2", "flow", "flow_valid", "twist", "static")
 
 
@@ -102,11 +107,13 @@ def read_targets(path: str | Path, size_hw: tuple[int, int]) -> dict[str, np.nda
     twists = np.concatenate([se3_log(T_ego)[None], se3_log(motions).reshape(-1, 6)])
     relative = se3_log(se3_inverse(T_ego)[None] @ motions).reshape(-1, 6)
     moves = np.concatenate([[False], np.abs(relative).max(axis=1) > STATIC_TOLERANCE])
-    depth2 = arrays["depth2"].astype(np.float32)
+    depth1, depth2 = arrays["depth1"].astype(np.float32), arrays["depth2"].astype(np.float32)
     if "depth2_valid" in arrays:
         depth2 = np.where(arrays["depth2_valid"].astype(bool), depth2, np.float32(NO_DEPTH))
+    if "depth_source" in arrays and str(arrays["depth_source"].reshape(-1)[0]) == MODEL_DEPTH:
+        depth1, depth2 = np.full_like(depth1, NO_DEPTH), np.full_like(depth2, NO_DEPTH)
     return {
-        "depth1": arrays["depth1"].astype(np.float32),
+        "depth1": depth1,
         "depth2": depth2,
         "flow": arrays["flow"].astype(np.float32),
         "flow_valid": arrays["valid"].astype(bool),

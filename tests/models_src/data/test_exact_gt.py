@@ -209,3 +209,16 @@ def test_a_from_real_tree_trains_unchanged_and_its_holes_have_no_depth_target(fr
     assert holes.any() and (targets["depth2"][holes] == -1.0).all()
     np.testing.assert_array_equal(targets["depth2"][~holes], arrays["depth2"][~holes])
     assert _reprojection_error(targets, Intrinsics(*arrays["intrinsics"])) < 1e-3
+
+
+@pytest.mark.parametrize("source, supervised", [("model", False), ("stereo", True), ("file", True)])
+def test_a_depth_a_model_predicted_supervises_the_motion_but_not_the_depth(from_real_tree, tmp_path, source,
+                                                                           supervised):
+    path = from_real_tree / "2001_01_01" / "2001_01_01_drive_0001_sync" / "emr_exact" / "0000000000.npz"
+    arrays = read_exact(path)
+    arrays["depth_source"] = np.array([source])
+    write_npz(tmp_path / "pair.npz", arrays)
+    targets = read_targets(tmp_path / "pair.npz", (125, 414))
+    assert (targets["depth1"] > 0).all() == supervised and ((targets["depth1"] == -1).all() != supervised)
+    np.testing.assert_array_equal(targets["flow"], arrays["flow"])
+    assert targets["flow_valid"].any() and np.isfinite(targets["twist"]).all()
