@@ -61,12 +61,25 @@ def read_calib_text(path: str | os.PathLike) -> dict[str, np.ndarray]:
 
 
 def _matrix(values: dict[str, np.ndarray], key: str, shape: tuple[int, ...], path: Path) -> np.ndarray:
+    """``values[key]`` as an array of ``shape``: EmrError naming the file and key when it is
+    missing, has another count of numbers, or holds NaN or inf."""
     if key not in values:
         raise EmrError(f"calibration file {path} has no {key}")
     vector = values[key]
     if vector.size != int(np.prod(shape)):
         raise EmrError(f"calibration file {path}: {key} has {vector.size} numbers, expected {np.prod(shape)}")
+    if not np.isfinite(vector).all():
+        raise EmrError(f"calibration file {path}: {key} holds a value that is not a finite number")
     return vector.reshape(shape)
+
+
+def _projection(values: dict[str, np.ndarray], key: str, path: Path) -> np.ndarray:
+    """A (3, 4) rectified projection whose focal lengths are positive (see :func:`_matrix`)."""
+    P = _matrix(values, key, (3, 4), path)
+    if P[0, 0] <= 0 or P[1, 1] <= 0:
+        raise EmrError(f"calibration file {path}: {key} has focal lengths fx = {P[0, 0]:g}, fy = {P[1, 1]:g}; "
+                       f"both must be positive")
+    return P
 
 
 def read_calib_cam_to_cam(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -110,10 +123,13 @@ class RawCalib:
         p = Path(path)
         values = read_calib_cam_to_cam(p)
         size = _matrix(values, "S_rect_02", (2,), p)
+        if (size < 1).any():
+            raise EmrError(f"calibration file {p}: S_rect_02 is {size[0]:g} x {size[1]:g}; an image size must be "
+                           f"positive")
         rect = _matrix(values, "R_rect_00", (3, 3), p) if "R_rect_00" in values else np.eye(3)
         return cls(
-            P_rect_02=_matrix(values, "P_rect_02", (3, 4), p),
-            P_rect_03=_matrix(values, "P_rect_03", (3, 4), p),
+            P_rect_02=_projection(values, "P_rect_02", p),
+            P_rect_03=_projection(values, "P_rect_03", p),
             size_wh=(int(round(size[0])), int(round(size[1]))),
             R_rect_00=rect,
         )
@@ -208,7 +224,7 @@ def read_odometry_calib(path: str | os.PathLike) -> OdometryCalib:
     """Read an odometry ``calib.txt`` (``P0:`` .. ``P3:``, optional ``Tr:``)."""
     p = Path(path)
     values = read_calib_text(p)
-    projections = tuple(_matrix(values, f"P{i}", (3, 4), p) for i in range(4))
+    projections = tuple(_projection(values, f"P{i}", p) for i in range(4))
     tr = _matrix(values, "Tr", (3, 4), p) if "Tr" in values else None
     return OdometryCalib(P=projections, Tr=tr)  # type: ignore[arg-type]
 

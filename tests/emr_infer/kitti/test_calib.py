@@ -82,11 +82,20 @@ def test_read_skips_non_numeric_lines(tmp_path):
     assert list(calib.read_calib_text(path)) == ["T"]
 
 
+#: Twelve ones: a (3, 4) projection with fx = fy = 1.
+_ONES = " ".join(["1"] * 12)
+
+
 @pytest.mark.parametrize(
     "text, message",
     [
         ("S_rect_02: 8 4\nP_rect_03: " + "0 " * 12, "no P_rect_02"),
         ("S_rect_02: 8 4\nP_rect_02: 1 2 3\nP_rect_03: " + "0 " * 12, "P_rect_02 has 3 numbers"),
+        (f"S_rect_02: nan 4\nP_rect_02: {_ONES}\nP_rect_03: {_ONES}", "S_rect_02 holds a value that is not"),
+        (f"S_rect_02: 8 0\nP_rect_02: {_ONES}\nP_rect_03: {_ONES}", "an image size must be positive"),
+        (f"S_rect_02: 8 4\nP_rect_02: inf{_ONES[1:]}\nP_rect_03: {_ONES}", "P_rect_02 holds a value that is not"),
+        (f"S_rect_02: 8 4\nP_rect_02: 0{_ONES[1:]}\nP_rect_03: {_ONES}", "fx = 0, fy = 1; both must be positive"),
+        (f"S_rect_02: 8 4\nP_rect_02: {_ONES}\nP_rect_03: 1 0 0 0 0 -2{_ONES[11:]}", "P_rect_03 has focal"),
     ],
 )
 def test_malformed_cam_to_cam_names_the_file(tmp_path, text, message):
@@ -120,6 +129,16 @@ def test_odometry_calib_round_trip(tmp_path):
     for a, b in zip(odo.P, again.P):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(again.Tr, np.arange(12.0).reshape(3, 4))
+
+
+@pytest.mark.parametrize("row, message", [("P2: 0", "P2 has focal lengths fx = 0"), ("P2: nan", "P2 holds a value")])
+def test_odometry_calib_with_a_bad_projection_names_it(tmp_path, row, message):
+    path = tmp_path / "calib.txt"
+    lines = [line if not line.startswith("P2:") else row + " " + " ".join(line.split()[2:]) for line in
+             ODOMETRY_CALIB.splitlines()]
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(EmrError, match=message):
+        calib.read_odometry_calib(path)
 
 
 def test_odometry_calib_missing_matrix(tmp_path):

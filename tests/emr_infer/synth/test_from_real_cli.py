@@ -169,6 +169,11 @@ def bad(tmp_path, frames):
                                               tmp_path], "has no frame"),
         "depth folder that lacks a map": (["--images", images, *base[:6], "--depth", tmp_path], "no depth map"),
     }
+    for name, p2 in (("nan", "nan 0 200 0 0 240 57 0 0 0 1 0"), ("fx0", "0 0 200 0 0 240 57 0 0 0 1 0")):
+        text = f"S_rect_02: 414 125\nP_rect_02: {p2}\nP_rect_03: 240 0 200 -130 0 240 57 0 0 0 1 0\n"
+        (tmp_path / f"calib_{name}.txt").write_text(text)
+        cases[f"calibration with {name}"] = (["--images", images, "--calib", tmp_path / f"calib_{name}.txt", "--out",
+                                              out, "--pairs", 2], "P_rect_02")
     (tmp_path / "clipdir").mkdir()
     one_frame_video(tmp_path / "clipdir")
     cases["video with one frame"] = (["--images", tmp_path / "clipdir" / "clip.avi", *base], "need at least 2")
@@ -178,7 +183,7 @@ def bad(tmp_path, frames):
 @pytest.mark.parametrize("case", ["empty folder", "truncated frame", "unreadable frame", "frames of two sizes",
                                   "pairs 0", "no calibration", "missing calibration", "malformed calibration",
                                   "right folder that does not match", "depth folder that lacks a map",
-                                  "video with one frame"])
+                                  "video with one frame", "calibration with nan", "calibration with fx0"])
 def test_bad_input_is_one_line_and_leaves_nothing(bad, case):
     cases, out = bad
     args, fragment = cases[case]
