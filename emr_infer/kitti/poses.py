@@ -16,12 +16,19 @@ from emr_infer.errors import EmrError
 from emr_infer.atomic import atomic_write_text
 
 
-def _parse_rows(path: Path) -> np.ndarray:
+#: How far ``R^T R`` of a pose may be from the identity (largest element), and the largest
+#: coordinate of a position, metres: a pose beyond either is not a camera pose.
+ROTATION_TOLERANCE = 1e-3
+MAX_POSITION = 1e7
+
+
+def _parse_rows(path: Path) -> tuple[np.ndarray, list[int]]:
+    """The rows of numbers of a pose file and the line number of each."""
     try:
         lines = path.read_text().splitlines()
     except (OSError, UnicodeDecodeError) as err:
         raise EmrError(f"cannot read pose file {path}: {getattr(err, 'strerror', None) or err}") from err
-    rows = []
+    rows, numbers = [], []
     for number, line in enumerate(lines, start=1):
         if not line.strip():
             continue
@@ -33,9 +40,27 @@ def _parse_rows(path: Path) -> np.ndarray:
             expected = len(rows[0]) if rows else "12 or 13"
             raise EmrError(f"pose file {path}, line {number}: {len(row)} numbers, expected {expected}")
         rows.append(row)
+        numbers.append(number)
     if not rows:
         raise EmrError(f"pose file {path} has no poses")
-    return np.array(rows, dtype=np.float64)
+    return np.array(rows, dtype=np.float64), numbers
+
+
+def _check_poses(path: Path, poses: np.ndarray, numbers: list[int]) -> None:
+    """EmrError naming the first line whose 3x4 is not a rigid transform: a value that is not
+    finite, a position beyond :data:`MAX_POSITION`, or a rotation part that is not a rotation
+    (``R^T R`` off the identity by more than :data:`ROTATION_TOLERANCE`, or ``det R < 0``)."""
+    R, t = poses[:, :3, :3], poses[:, :3, 3]
+    with np.errstate(over="ignore", invalid="ignore"):
+        finite = np.isfinite(poses).all(axis=(1, 2)) & (np.abs(t) <= MAX_POSITION).all(axis=1)
+        gram = np.where(finite[:, None, None], np.einsum("nji,njk->nik", R, R), np.inf)
+        orthonormal = np.abs(gram - np.eye(3)).max(axis=(1, 2)) <= ROTATION_TOLERANCE
+    bad = np.flatnonzero(~(finite & orthonormal & (np.linalg.det(np.where(finite[:, None, None], R, 0)) > 0)))
+    if bad.size:
+        k = int(bad[0])
+        why = (f"a value that is not finite or a position beyond {MAX_POSITION:g} m" if not finite[k]
+               else "a 3x3 part that is not a rotation")
+        raise EmrError(f"pose file {path}, line {numbers[k]}: not a camera pose ({why})")
 
 
 def read_poses_indexed(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -46,11 +71,12 @@ def read_poses_indexed(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]
         float64 camera-to-world.
 
     Raises:
-        EmrError: missing file, a non-numeric line, a line of the wrong length, no poses,
-            or a 13-number file whose indices are not integers or repeat.
+        EmrError: missing file, a non-numeric line, a line of the wrong length, no poses, a
+            line that is not a camera pose (:func:`_check_poses`), or a 13-number file whose
+            indices are not integers or repeat.
     """
     p = Path(path)
-    rows = _parse_rows(p)
+    rows, numbers = _parse_rows(p)
     if rows.shape[1] == 13:
         if not np.all(rows[:, 0] == np.round(rows[:, 0])) or np.any(rows[:, 0] < 0):
             raise EmrError(f"pose file {p}: the first of 13 columns must be a frame index")
@@ -62,6 +88,7 @@ def read_poses_indexed(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]
         indices = np.arange(rows.shape[0], dtype=np.int64)
     poses = np.tile(np.eye(4), (rows.shape[0], 1, 1))
     poses[:, :3, :] = rows.reshape(-1, 3, 4)
+    _check_poses(p, poses, numbers)
     return indices, poses
 
 

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from emr_infer.errors import EmrError
+from emr_infer.geometry.se3 import se3_exp
 from emr_infer.kitti import poses
 from tests.emr_infer.kitti.fake_kitti import ODOMETRY_SAMPLES
 
@@ -72,11 +73,23 @@ def test_read_for_count_wrong_count_or_missing_frames(tmp_path, text):
 @pytest.mark.parametrize("shape", [(5, 4, 4), (5, 3, 4)])
 def test_write_read_round_trip(tmp_path, shape):
     rng = np.random.default_rng(0)
-    data = np.tile(np.eye(4), (5, 1, 1))
-    data[:, :3, :] = rng.normal(size=(5, 3, 4))
+    data = se3_exp(rng.normal(size=(5, 6)) * [10, 10, 10, 1, 1, 1])  # rigid transforms
     path = poses.write_poses(tmp_path / "out" / "09.txt", data[:, : shape[1]])
     np.testing.assert_allclose(poses.read_poses(path), data, rtol=1e-12, atol=1e-15)
     assert len(path.read_text().splitlines()[0].split()) == 12
+
+
+@pytest.mark.parametrize("line, why", [
+    ("0 0 0 0 0 0 0 0 0 0 0 0", "not a rotation"),                        # all zeros: singular
+    ("2 0 0 0 0 1 0 0 0 0 1 0", "not a rotation"),                        # a scale, not a rotation
+    ("-1 0 0 0 0 1 0 0 0 0 1 0", "not a rotation"),                       # a mirror: det -1
+    ("1 0 0 1e308 0 1 0 0 0 0 1 0", "not finite or a position beyond"),  # 1e308 m
+    ("1 0 0 nan 0 1 0 0 0 0 1 0", "not finite or a position beyond"),
+])
+def test_a_line_that_is_not_a_camera_pose_is_named(tmp_path, line, why):
+    path = write(tmp_path, "1 0 0 0 0 1 0 0 0 0 1 0\n" + line + "\n")
+    with pytest.raises(EmrError, match=f"line 2: not a camera pose .*{why}"):
+        poses.read_poses(path)
 
 
 def test_write_rejects_bad_shape(tmp_path):
