@@ -322,6 +322,8 @@ def kitti_command(ctx: click.Context, **options) -> None:
         options["model"] = "default"  # the bundled model, as emr infer and emr odometry use it
     mode = "model" if options["model"] else "files"
     _check_options(ctx, mode, options["split"])
+    if not (math.isfinite(options["scale"]) and options["scale"] > 0):
+        raise EmrError(f"--scale must be a positive finite factor, got {options['scale']:g}")
     options["seq"] = tuple(options["seq"]) + tuple(options.pop("more_seq"))
     console = Console()
     (_run_model if mode == "model" else _run_files)(options, console)

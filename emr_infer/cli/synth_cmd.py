@@ -21,7 +21,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import click
-import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from emr_infer.conventions import KITTI_BASELINE
@@ -269,6 +268,7 @@ def from_real_command(images: str, calib: str | None, intrinsics: str | None, ba
     """Labelled pairs from real frames: frame t is real, t+1 is rendered from its depth under a drawn
     camera motion and movers, every label exact for the pair (a KITTI raw tree with emr_exact/)."""
     from emr_infer.cli.infer_cmd import resolve_camera
+    from emr_infer.runtime.predictor import resolve_camera_height
     from emr_infer.synth import real_tree as rt
     from emr_infer.synth.real_draws import check_motion
 
@@ -279,8 +279,7 @@ def from_real_command(images: str, calib: str | None, intrinsics: str | None, ba
         raise EmrError(f"--pairs is at most {MAX_PAIRS:,} and --jobs at most {MAX_JOBS}, got {pairs} and {jobs}")
     check_motion(motion)
     movers = parse_movers(movers_text)
-    if not (np.isfinite(camera_height) and 0.2 <= camera_height <= 10.0):
-        raise EmrError(f"--camera-height must be 0.2-10 metres, got {camera_height:g}")
+    camera_height = resolve_camera_height(camera_height)
     if not intrinsics and not calib:
         raise EmrError("give the camera: --calib FILE or --intrinsics fx,fy,cx,cy")
     camera = resolve_camera(intrinsics, calib, baseline)

@@ -218,32 +218,39 @@ def resolve_intrinsics(intrinsics: IntrinsicsLike | None, size_wh: tuple[int, in
 #: Largest focal length accepted, per pixel of the frames' larger side (fx = 1000 W is a field
 #: of view of 0.057 degrees; larger values are a unit mistake and overflow the graph's float32).
 MAX_FOCAL_PER_PIXEL = 1000
-#: Largest stereo baseline accepted, metres (the depth unit is fx B / disparity in float32).
+#: Smallest and largest stereo baseline accepted, metres (the depth unit is fx B / disparity in
+#: float32; below a millimetre, a unit mistake).
+MIN_BASELINE = 0.001
 MAX_BASELINE = 100.0
 
 
-#: Largest camera height accepted, metres (a mast or a building's roof; beyond, a unit mistake).
+#: Smallest and largest camera height accepted, metres (a small robot's camera; a mast or a
+#: building's roof; outside, a unit mistake).
+MIN_CAMERA_HEIGHT = 0.05
 MAX_CAMERA_HEIGHT = 100.0
 
 
-def _metres(value: float, name: str, limit: float) -> float:
-    """``value`` as a float: finite, > 0 and at most ``limit`` metres (EmrError naming ``name``)."""
+def _metres(value: float, name: str, low: float, high: float) -> float:
+    """``value`` as a float: finite and from ``low`` to ``high`` metres (EmrError naming ``name``)."""
     metres = float(value)
     if not np.isfinite(metres) or metres <= 0:
         raise EmrError(f"{name} must be a positive number of metres, got {value}")
-    if metres > limit:
-        raise EmrError(f"{name} {value} m is beyond {limit:g} m; give it in metres")
+    if metres > high:
+        raise EmrError(f"{name} {value} m is beyond {high:g} m; give it in metres")
+    if metres < low:
+        raise EmrError(f"{name} {value} m is below {low:g} m; give it in metres")
     return metres
 
 
 def resolve_camera_height(height: float) -> float:
-    """A camera height above the road in metres: finite, > 0 and at most :data:`MAX_CAMERA_HEIGHT`."""
-    return _metres(height, "camera height", MAX_CAMERA_HEIGHT)
+    """A camera height above the road in metres, :data:`MIN_CAMERA_HEIGHT` to :data:`MAX_CAMERA_HEIGHT`."""
+    return _metres(height, "camera height", MIN_CAMERA_HEIGHT, MAX_CAMERA_HEIGHT)
 
 
 def resolve_baseline(baseline: float | None) -> float:
-    """The baseline in metres: the given one (finite, > 0) or KITTI's 0.54 m."""
-    return KITTI_BASELINE if baseline is None else _metres(baseline, "baseline", MAX_BASELINE)
+    """The baseline in metres: the given one (:data:`MIN_BASELINE` to :data:`MAX_BASELINE`) or
+    KITTI's 0.54 m."""
+    return KITTI_BASELINE if baseline is None else _metres(baseline, "baseline", MIN_BASELINE, MAX_BASELINE)
 
 
 def check_frames(image1: np.ndarray, image2: np.ndarray, max_pixels: int | None = MAX_PIXELS

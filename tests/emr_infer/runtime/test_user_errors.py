@@ -93,3 +93,18 @@ def test_a_user_mistake_is_one_line_exit_2_and_writes_nothing(tmp_path, monkeypa
     result = CliRunner().invoke(main, args)
     assert_user_error(result, fragment)
     assert _tree(work) == before
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["infer", "a.png", "b.png", "--baseline", "1e-30"], "baseline 1e-30 m is below 0.001 m"),
+    (["infer", "a.png", "b.png", "--camera-height", "1e-30"], "camera height 1e-30 m is below 0.05 m"),
+    (["eval", "kitti", "--split", "eigen", "--gt", "gt.npz", "--pred", "pred.npz", "--scale", "0"],
+     "--scale must be a positive finite factor, got 0"),
+    (["eval", "kitti", "--split", "eigen", "--gt", "gt.npz", "--pred", "pred.npz", "--scale", "nan"],
+     "--scale must be a positive finite factor, got nan"),
+])
+def test_metric_options_have_a_lower_bound(tmp_path, monkeypatch, args, fragment):
+    monkeypatch.chdir(tmp_path)
+    for name in ("a.png", "b.png"):
+        cv2.imwrite(name, np.zeros((64, 128, 3), np.uint8))
+    assert_user_error(CliRunner().invoke(main, args), fragment)
