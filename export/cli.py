@@ -11,15 +11,20 @@ import click
 from emr_infer.errors import EmrError
 
 INSTALL_HINT = "pip install 'emr[train]'"
+#: Largest side of an export's input and most unrolled iterations (the graph grows with both).
+MAX_SIDE = 4096
+MAX_ITERS = 100
 
 
 def parse_size(_ctx: click.Context | None, _param: click.Parameter | None,
                value: str) -> tuple[int, int]:
-    """``"640x192"`` -> ``(640, 192)`` (W x H)."""
+    """``"640x192"`` -> ``(640, 192)`` (W x H), each side from 8 to :data:`MAX_SIDE`."""
     try:
         width, height = (int(v) for v in value.lower().split("x"))
     except ValueError:
         raise click.BadParameter(f"expected WIDTHxHEIGHT such as 640x192, got {value!r}") from None
+    if not (8 <= width <= MAX_SIDE and 8 <= height <= MAX_SIDE):
+        raise click.BadParameter(f"each side of WIDTHxHEIGHT must be 8 to {MAX_SIDE} pixels, got {value!r}")
     return width, height
 
 
@@ -85,7 +90,7 @@ def _print_result(result) -> None:
 @click.option("--random-init", is_flag=True,
               help="Export random weights (testing the machinery; the file is labelled untrained).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of --random-init.")
-@click.option("--iters", type=click.IntRange(min=1), default=12, show_default=True,
+@click.option("--iters", type=click.IntRange(min=1, max=MAX_ITERS), default=12, show_default=True,
               help="Refinement iterations unrolled into the graph.")
 @click.option("--size", "size_wh", default="640x192", show_default=True, callback=parse_size,
               help="Fixed model input size WIDTHxHEIGHT (multiples of 8).")

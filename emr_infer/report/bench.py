@@ -106,14 +106,20 @@ def default_threads() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
+#: Largest side of a ``--size`` of the bench, card and curves commands, pixels.
+MAX_SIDE = 8192
+
+
 def parse_size(text: str) -> tuple[int, int]:
-    """``"640x192"`` -> (640, 192), W x H, both positive."""
+    """``"640x192"`` -> (640, 192), W x H, both positive and at most :data:`MAX_SIDE`."""
     try:
         width, height = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise EmrError(f"--size expects WIDTHxHEIGHT such as 640x192, got {text!r}") from None
     if width <= 0 or height <= 0:
         raise EmrError(f"--size must be positive, got {text!r}")
+    if max(width, height) > MAX_SIDE:
+        raise EmrError(f"--size {text} is larger than {MAX_SIDE} pixels on a side")
     return width, height
 
 

@@ -60,10 +60,16 @@ def test_parse_size(text, size):
     assert parse_size(None, None, text) == size
 
 
-@pytest.mark.parametrize("text", ["640", "640x", "axb", "1x2x3"])
+@pytest.mark.parametrize("text", ["640", "640x", "axb", "1x2x3", "100000x100000", "4x192", "640x0"])
 def test_parse_size_refuses(text):
     with pytest.raises(click.BadParameter, match="WIDTHxHEIGHT"):
         parse_size(None, None, text)
+
+
+def test_iters_beyond_the_cap_are_refused(emr, tmp_path):
+    result = CliRunner().invoke(emr, ["export", "--iters", "100000", "--out", str(tmp_path / "m.onnx")])
+    assert result.exit_code == 2 and "100000 is not in the range 1<=x<=100" in result.output
+    assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.slow

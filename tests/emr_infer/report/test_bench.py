@@ -111,6 +111,15 @@ def test_parse_size(text, size):
     assert parse_size(text) == size
 
 
+@pytest.mark.parametrize("text, message", [("100000x100000", "larger than 8192 pixels on a side"),
+                                           ("0x10", "must be positive"), ("big", "expects WIDTHxHEIGHT")])
+def test_parse_size_refuses(text, message):
+    from emr_infer.errors import EmrError
+
+    with pytest.raises(EmrError, match=message):
+        parse_size(text)
+
+
 def test_bench_without_a_torch_source_never_imports_torch(fixture_model):
     args = ["bench", "--model", str(fixture_model), "--runs", "2", "--threads", "1"]
     out = subprocess.run([sys.executable, "-c", TORCH_FREE.format(args=args)], capture_output=True, text=True)
