@@ -147,12 +147,14 @@ def bench(model: str | None, size_text: str | None, iters: int | None, runs: int
 
 def _depths(text: str) -> tuple[int, ...]:
     """``--prefetch "0,2"`` -> (0, 2)."""
+    from emr_infer.runtime.pipeline import MAX_DEPTH
+
     try:
         depths = tuple(int(v) for v in text.split(",") if v.strip())
     except ValueError:
         depths = ()
-    if not depths or min(depths) < 0:
-        raise EmrError(f"--prefetch expects depths >= 0 such as 0,2; got {text!r}")
+    if not depths or min(depths) < 0 or max(depths) > MAX_DEPTH:
+        raise EmrError(f"--prefetch expects depths >= 0 and at most {MAX_DEPTH} such as 0,2; got {text!r}")
     return depths
 
 

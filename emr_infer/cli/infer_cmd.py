@@ -212,9 +212,9 @@ CAMERA_HEIGHT_HELP = ("Metres above the road of a level camera over a flat road 
 @click.option("--max-pixels", type=click.IntRange(min=0),
               help="Largest frame W x H accepted (default 12000000: a pair needs about 330 bytes of "
                    "memory a pixel); 0 = no cap.")
-@click.option("--prefetch", type=click.IntRange(min=0), default=2, show_default=True,
+@click.option("--prefetch", type=int, default=2, show_default=True,
               help="Pairs decoded ahead of the model, and results queued for writing, on two threads "
-                   "beside it; 0 = one pair at a time on one thread (the same results).")
+                   "beside it, at most 64; 0 = one pair at a time on one thread (the same results).")
 @click.option("--ray", "use_ray", is_flag=True,
               help="Run the pairs on a Ray cluster (pip install 'emr[ray]'): a new local one, or the one at "
                    "--ray-address (or $RAY_ADDRESS).")
@@ -239,6 +239,10 @@ def infer(inputs: tuple[str, ...], output: Path, model: str | None, intrinsics: 
     formats = parse_formats(format_text)
     if camera_height is not None:
         resolve_camera_height(camera_height)
+    from emr_infer.runtime.pipeline import MAX_DEPTH
+
+    if not 0 <= prefetch <= MAX_DEPTH:
+        raise EmrError(f"--prefetch must be 0 to {MAX_DEPTH} pairs, got {prefetch}")
     camera = resolve_camera(intrinsics, calib, baseline)
     provider_list = [p.strip() for p in providers.split(",") if p.strip()] if providers else None
     if (ray_address or fail_fast) and not use_ray:

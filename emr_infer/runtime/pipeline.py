@@ -32,6 +32,8 @@ Written = TypeVar("Written")
 
 #: Items read ahead of the model, and results waiting to be written, by default.
 DEFAULT_DEPTH = 2
+#: Most items read ahead (each holds a decoded pair: a few hundred MB at the pixel cap).
+MAX_DEPTH = 64
 
 _END = object()
 
@@ -47,8 +49,14 @@ def staged(items: Iterable[Item], read: Callable[[Item], Read], run: Callable[[R
     Args:
         items: iterated on the reader thread only (a generator that decodes a video is fine).
         read, run, write: the stages; ``run`` is called on the caller's thread.
-        depth: items read ahead and results queued for writing (0: no threads).
+        depth: items read ahead and results queued for writing (0: no threads), at most
+            :data:`MAX_DEPTH`.
+
+    Raises:
+        ValueError: ``depth`` above :data:`MAX_DEPTH`.
     """
+    if depth > MAX_DEPTH:
+        raise ValueError(f"depth must be at most {MAX_DEPTH}, got {depth}")
     if depth <= 0:
         for item in items:
             yield write(run(read(item)))

@@ -54,6 +54,7 @@ def test_the_output_size_is_what_the_groups_write(folder_rows):
 @pytest.mark.parametrize("args, fragment", [
     (["--prefetch", "a"], "--prefetch expects depths >= 0"),
     (["--prefetch", "-1"], "--prefetch expects depths >= 0"),
+    (["--prefetch", "0,1000000"], "at most 64"),
     (["--format", "jpeg"], "--format 'jpeg'"),
 ])
 def test_usage_errors(fixture_model, frames, args, fragment):

@@ -108,3 +108,20 @@ def test_metric_options_have_a_lower_bound(tmp_path, monkeypatch, args, fragment
     for name in ("a.png", "b.png"):
         cv2.imwrite(name, np.zeros((64, 128, 3), np.uint8))
     assert_user_error(CliRunner().invoke(main, args), fragment)
+
+
+@pytest.mark.parametrize("prefetch", ["1000000000", "65", "-1"])
+def test_prefetch_is_bounded(tmp_path, monkeypatch, prefetch):
+    monkeypatch.chdir(tmp_path)
+    for name in ("a.png", "b.png"):
+        cv2.imwrite(name, np.zeros((64, 128, 3), np.uint8))
+    result = CliRunner().invoke(main, ["infer", "a.png", "b.png", "--prefetch", prefetch, "-o", "out"])
+    assert_user_error(result, f"--prefetch must be 0 to 64 pairs, got {prefetch}")
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_pipeline_refuses_a_depth_beyond_its_cap():
+    from emr_infer.runtime.pipeline import MAX_DEPTH, staged
+
+    with pytest.raises(ValueError, match="at most 64"):
+        list(staged([1], lambda x: x, lambda x: x, lambda x: x, depth=MAX_DEPTH + 1))
