@@ -74,14 +74,18 @@ def read_camera_file(path: Path) -> Camera:
 
 
 def resolve_camera(intrinsics: str | None, calib: str | None, baseline: float | None) -> Camera:
-    if intrinsics and calib:
+    """The camera the options give (an empty ``--intrinsics`` or ``--calib`` is an error, not
+    "none given")."""
+    if intrinsics is not None and calib is not None:
         raise EmrError("give either --intrinsics or --calib, not both")
     from emr_infer.runtime.predictor import resolve_baseline
 
-    if intrinsics:
+    if calib is not None and not calib.strip():
+        raise EmrError("--calib is empty; give a calibration file")
+    if intrinsics is not None:
         camera = Camera(parse_intrinsics(intrinsics))
     else:
-        camera = read_camera_file(Path(calib)) if calib else Camera()
+        camera = read_camera_file(Path(calib)) if calib is not None else Camera()
     chosen = resolve_baseline(baseline) if baseline is not None else camera.baseline
     return Camera(camera.intrinsics, chosen, camera.size_wh)
 

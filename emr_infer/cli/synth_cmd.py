@@ -280,7 +280,7 @@ def from_real_command(images: str, calib: str | None, intrinsics: str | None, ba
     check_motion(motion)
     movers = parse_movers(movers_text)
     camera_height = resolve_camera_height(camera_height)
-    if not intrinsics and not calib:
+    if intrinsics is None and calib is None:
         raise EmrError("give the camera: --calib FILE or --intrinsics fx,fy,cx,cy")
     camera = resolve_camera(intrinsics, calib, baseline)
     if depth == "stereo" and not right:

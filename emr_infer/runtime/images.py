@@ -245,6 +245,12 @@ def _stem_ids(paths: Sequence[Path]) -> list[str]:
     return stems if len(set(stems)) == len(stems) else [p.name for p in paths]
 
 
+def is_plain_name(name: str) -> bool:
+    """Whether ``name`` can be a pair's output folder (see :func:`check_pair_id`)."""
+    return not (not name or name.startswith(".") or any(c in name for c in "/\\:")
+                or any(ord(c) < 32 for c in name))
+
+
 def check_pair_id(pair_id: str) -> str:
     """``pair_id`` if it is one plain folder name (the pair's output sub-folder).
 
@@ -252,9 +258,7 @@ def check_pair_id(pair_id: str) -> str:
     ``.NAME.partial-*`` folders), a path separator or drive (``a/b``, ``/x``, ``C:``), a NUL or
     another control character: any of them would write outside ``-o`` or beside another pair.
     """
-    bad = (not pair_id or pair_id.startswith(".") or any(c in pair_id for c in "/\\:")
-           or any(ord(c) < 32 for c in pair_id))
-    if bad:
+    if not is_plain_name(pair_id):
         raise EmrError(f"pair name {pair_id!r} is not a plain folder name (no path separators, no "
                        f"leading '.', no '..'); name the pair in the list's third column")
     return pair_id
@@ -368,8 +372,10 @@ class VideoSource:
 
 
 def _folder_source(folder: Path) -> FileSource:
-    frames = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES),
-                    key=_natural_key)
+    """Consecutive pairs of a folder's images; hidden files (``.x.png``, macOS ``._x.png``) are
+    not frames."""
+    frames = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
+                     and not p.name.startswith(".")), key=_natural_key)
     if len(frames) < 2:
         raise EmrError(f"folder {folder} holds {len(frames)} image(s); need at least 2 frames")
     ids = _stem_ids(frames)
@@ -423,7 +429,9 @@ def open_source(inputs: Sequence[str | os.PathLike]) -> FileSource | VideoSource
         for p in paths:
             if not p.is_file():
                 raise EmrError(f"{p} is not an image file (two inputs must be the frames F1 F2)")
-        return FileSource("pair", [(paths[0], paths[1], paths[0].stem)])
+        # Two frames write into -o itself: the id only names the pair, so any stem will do.
+        pair_id = paths[0].stem if is_plain_name(paths[0].stem) else "000000"
+        return FileSource("pair", [(paths[0], paths[1], pair_id)])
     if len(paths) != 1:
         raise EmrError(f"expected two frames, or one folder, pair list or video; got {len(paths)} inputs")
     path = paths[0]

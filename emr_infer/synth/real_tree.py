@@ -93,7 +93,8 @@ def list_frames(images: str | os.PathLike) -> list[SourceFrame]:
     if not path.exists():
         raise EmrError(f"--images {path} not found")
     if path.is_dir():
-        files = sorted((p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES), key=_natural)
+        files = sorted((p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
+                        and not p.name.startswith(".")), key=_natural)
         frames = [SourceFrame(str(p), k) for k, p in enumerate(files)]
     elif path.suffix.lower() in LIST_SUFFIXES:
         try:

@@ -167,6 +167,19 @@ def test_pair_names_that_would_leave_the_output_folder_are_refused(tmp_path, nam
         open_source([lst])
 
 
+def test_two_hidden_frames_are_one_pair_whatever_their_names(tmp_path):
+    # Two frames write into -o itself, so a stem that is no folder name is no obstacle.
+    _frames(tmp_path, [".hid.png", ".hid2.png"])
+    source = open_source([tmp_path / ".hid.png", tmp_path / ".hid2.png"])
+    assert [p.spec.pair_id for p in source.pairs()] == ["000000"]
+
+
+def test_a_folder_skips_hidden_files(tmp_path):
+    _frames(tmp_path, ["f1.png", "f2.png", "._f1.png"])  # a macOS AppleDouble file beside the frames
+    assert [(Path(p.spec.first).name, Path(p.spec.second).name) for p in open_source([tmp_path]).pairs()] == [
+        ("f1.png", "f2.png")]
+
+
 def test_pair_names_that_differ_only_in_case_are_refused(tmp_path):
     _frames(tmp_path, ["a.png", "b.png", "c.png"])
     lst = tmp_path / "pairs.txt"

@@ -125,3 +125,12 @@ def test_the_pipeline_refuses_a_depth_beyond_its_cap():
 
     with pytest.raises(ValueError, match="at most 64"):
         list(staged([1], lambda x: x, lambda x: x, lambda x: x, depth=MAX_DEPTH + 1))
+
+
+@pytest.mark.parametrize("option, fragment", [("--intrinsics", "--intrinsics expects four numbers"),
+                                              ("--calib", "--calib is empty")])
+def test_an_empty_camera_option_is_an_error_not_none_given(tmp_path, monkeypatch, option, fragment):
+    monkeypatch.chdir(tmp_path)
+    for name in ("a.png", "b.png"):
+        cv2.imwrite(name, np.zeros((64, 128, 3), np.uint8))
+    assert_user_error(CliRunner().invoke(main, ["infer", "a.png", "b.png", option, "", "-o", "out"]), fragment)
