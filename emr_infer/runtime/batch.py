@@ -209,7 +209,8 @@ def run_batch(source: FileSource | VideoSource, output: str | Path, predictor: P
     single = isinstance(source, FileSource) and source.kind == "pair"
     writer = PairWriter(output, predictor, formats=formats, single=single, version=version, note=note,
                         float16=float16)
-    tasks = (PairTask(pair, intrinsics, baseline, calib_size_wh) for pair in source.pairs(shard))
+    pairs = source.pairs(shard, predictor.max_pixels) if isinstance(source, FileSource) else source.pairs(shard)
+    tasks = (PairTask(pair, intrinsics, baseline, calib_size_wh) for pair in pairs)
     summary = BatchSummary()
     for result in staged(tasks, writer.read, writer.run, writer.write, depth):
         if result.status == WRITTEN:

@@ -103,7 +103,41 @@ def _check_not_truncated(data: bytes, name: str) -> None:
         raise EmrError(f"image {name} is truncated (JPEG without its end marker)")
 
 
-def load_image(source: str | os.PathLike | np.ndarray, name: str | None = None) -> np.ndarray:
+#: Most pixels an image file may claim in its header before it is decoded (a 30000x30000 PNG
+#: of under a megabyte decodes to 2.7 GB); a caller with its own cap passes it.
+MAX_DECODE_PIXELS = 100_000_000
+#: JPEG start-of-frame markers (baseline, progressive, lossless, ...; not DHT C4, JPG C8, DAC CC).
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def header_size(data: bytes) -> tuple[int, int] | None:
+    """(W, H) a PNG or JPEG file's header states, read without decoding; None for other
+    formats or a header that cannot be read (the decoder then decides)."""
+    if data.startswith(b"\x89PNG\r\n\x1a\n") and data[12:16] == b"IHDR" and len(data) >= 24:
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if not data.startswith(b"\xff\xd8"):
+        return None
+    i = 2
+    while i + 9 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in _JPEG_SOF:
+            return int.from_bytes(data[i + 7:i + 9], "big"), int.from_bytes(data[i + 5:i + 7], "big")
+        if marker == 0xDA:  # start of scan: no frame header before it
+            return None
+        if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        i += 2 + int.from_bytes(data[i + 2:i + 4], "big")
+    return None
+
+
+def load_image(source: str | os.PathLike | np.ndarray, name: str | None = None,
+               max_pixels: int | None = MAX_DECODE_PIXELS) -> np.ndarray:
     """Load one frame as 8-bit RGB.
 
     Args:
@@ -111,14 +145,16 @@ def load_image(source: str | os.PathLike | np.ndarray, name: str | None = None) 
             as RGB: (H, W) or (H, W, 1) grayscale, (H, W, 3) RGB or (H, W, 4) RGBA; uint8,
             uint16, or float in [0, 1].
         name: how errors and warnings refer to an array source (default ``"array"``).
+        max_pixels: a PNG or JPEG file whose header states more pixels (W x H) is refused
+            before it is decoded; None: no cap.
 
     Returns:
         (H, W, 3) uint8 RGB, C-contiguous; a JPEG with an EXIF orientation other than 1 is
         turned upright as a viewer shows it (with an :class:`ImageConversionWarning`).
 
     Raises:
-        EmrError: the file is missing, unreadable, truncated, or the array has an unusable
-            shape, dtype or value range.
+        EmrError: the file is missing, unreadable, truncated, larger than ``max_pixels``, or
+            the array has an unusable shape, dtype or value range.
     """
     if isinstance(source, np.ndarray):
         return to_rgb8(source, name or "array", bgr=False)
@@ -132,6 +168,10 @@ def load_image(source: str | os.PathLike | np.ndarray, name: str | None = None) 
     if not data:
         raise EmrError(f"cannot read image {path}: the file is empty (0 bytes)")
     _check_not_truncated(data, str(path))
+    size = header_size(data)
+    if max_pixels is not None and size is not None and size[0] * size[1] > max_pixels:
+        raise EmrError(f"image {path} is {size[0]}x{size[1]} ({size[0] * size[1] / 1e6:.1f} megapixels), above the "
+                       f"cap of {max_pixels / 1e6:g} megapixels; it was not decoded")
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise EmrError(f"cannot read image {path}: not a readable image file")
@@ -283,8 +323,9 @@ class FileSource:
         """The first ``count`` pairs (at least 1) as a source of the same kind."""
         return FileSource(self.kind, self._pairs[:max(count, 1)])
 
-    def pairs(self, shard: Shard = Shard()) -> Iterator[FramePair]:
-        """The selected pairs in order; frames are decoded only when ``load()`` is called.
+    def pairs(self, shard: Shard = Shard(), max_pixels: int | None = MAX_DECODE_PIXELS) -> Iterator[FramePair]:
+        """The selected pairs in order; frames are decoded only when ``load()`` is called, and
+        a frame whose header states more than ``max_pixels`` pixels is refused undecoded.
 
         Loaded in order, consecutive pairs (k, k+1), (k+1, k+2) decode their shared frame once:
         the second frame of the last loaded pair is kept, read-only, and handed out again.
@@ -293,7 +334,7 @@ class FileSource:
         for index, (first, second, pair_id) in enumerate(self._pairs):
             if shard.selects(index):
                 spec = PairSpec(index, pair_id, str(first), str(second))
-                yield FramePair(spec, functools.partial(last.load_pair, first, second))
+                yield FramePair(spec, functools.partial(last.load_pair, first, second, max_pixels))
 
 
 class _LastFrame:
@@ -304,12 +345,13 @@ class _LastFrame:
         self._path: Path | None = None
         self._image: np.ndarray | None = None
 
-    def load_pair(self, first: Path, second: Path) -> tuple[np.ndarray, np.ndarray]:
+    def load_pair(self, first: Path, second: Path, max_pixels: int | None = MAX_DECODE_PIXELS
+                  ) -> tuple[np.ndarray, np.ndarray]:
         """Both frames as :func:`load_image` gives them (read-only arrays)."""
         with self._lock:
             kept = self._image if self._path == first else None
-        image1 = kept if kept is not None else _read_only(load_image(first))
-        image2 = _read_only(load_image(second))
+        image1 = kept if kept is not None else _read_only(load_image(first, max_pixels=max_pixels))
+        image2 = _read_only(load_image(second, max_pixels=max_pixels))
         with self._lock:
             self._path, self._image = second, image2
         return image1, image2

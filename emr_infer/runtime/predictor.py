@@ -410,8 +410,8 @@ class Predictor:
 
         Arguments and errors as :meth:`predict`.
         """
-        first = load_image(image1, "image1")
-        second = load_image(image2, "image2")
+        first = load_image(image1, "image1", max_pixels=self.max_pixels)
+        second = load_image(image2, "image2", max_pixels=self.max_pixels)
         size_wh = check_frames(first, second, self.max_pixels)
         K = resolve_intrinsics(intrinsics, size_wh)
         B = resolve_baseline(baseline)

@@ -121,7 +121,8 @@ def test_folder_pairs_decode_each_frame_once_and_hand_out_the_same_frames(tmp_pa
         _write(folder / f"{k}.png", np.full((3, 4, 3), k, np.uint8))
     decoded = []
     original = images.load_image
-    monkeypatch.setattr(images, "load_image", lambda path: decoded.append(Path(path).name) or original(path))
+    monkeypatch.setattr(images, "load_image",
+                        lambda path, **kw: decoded.append(Path(path).name) or original(path, **kw))
     loaded = [pair.load() for pair in open_source([folder]).pairs()]
     assert decoded == ["0.png", "1.png", "2.png", "3.png"]
     assert [(int(a[0, 0, 0]), int(b[0, 0, 0])) for a, b in loaded] == [(0, 1), (1, 2), (2, 3)]
@@ -303,3 +304,31 @@ def test_a_jpeg_is_turned_upright_by_its_exif_orientation(tmp_path, orientation,
     if orientation == 6:
         assert image.shape[:2] == (64, 40)
         np.testing.assert_array_equal(image[0, -1], stored[0, 0])
+
+
+@pytest.mark.parametrize("suffix, params", [(".png", []), (".jpg", []), (".jpg", [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])])
+def test_header_size_reads_png_and_jpeg_without_decoding(suffix, params):
+    ok, data = cv2.imencode(suffix, np.zeros((40, 70, 3), np.uint8), params)
+    assert ok and images.header_size(data.tobytes()) == (70, 40)
+    assert images.header_size(b"BM not a png or jpeg") is None
+
+
+def test_header_size_skips_the_jpeg_segments_before_the_frame_header():
+    ok, data = cv2.imencode(".jpg", np.zeros((33, 17, 3), np.uint8))
+    app1 = b"\xff\xe1" + (2 + 5000).to_bytes(2, "big") + bytes(5000)  # a 5 kB EXIF-like segment
+    assert images.header_size(data.tobytes()[:2] + app1 + data.tobytes()[2:]) == (17, 33)
+
+
+def test_an_image_whose_header_claims_too_many_pixels_is_refused_undecoded(tmp_path):
+    ok, data = cv2.imencode(".png", np.zeros((8, 8, 3), np.uint8))
+    bomb = bytearray(data.tobytes())
+    bomb[16:24] = (30000).to_bytes(4, "big") * 2  # IHDR: 30000 x 30000, 900 megapixels
+    path = tmp_path / "bomb.png"
+    path.write_bytes(bytes(bomb))
+    with pytest.raises(EmrError, match=r"30000x30000 \(900.0 megapixels\), above the cap of 100 megapixels"):
+        load_image(path)
+    small = tmp_path / "small.png"
+    assert cv2.imwrite(str(small), np.zeros((64, 96, 3), np.uint8))
+    with pytest.raises(EmrError, match="above the cap of 0.004 megapixels; it was not decoded"):
+        load_image(small, max_pixels=4000)
+    assert load_image(small, max_pixels=None).shape == (64, 96, 3)
