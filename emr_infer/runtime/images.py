@@ -276,7 +276,7 @@ class Shard:
         return pair_index % self.count == self.index
 
 
-def _natural_key(path: Path) -> list[object]:
+def natural_key(path: Path) -> list[object]:
     return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", path.name)]
 
 
@@ -417,7 +417,7 @@ def _folder_source(folder: Path) -> FileSource:
     """Consecutive pairs of a folder's images; hidden files (``.x.png``, macOS ``._x.png``) are
     not frames."""
     frames = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
-                     and not p.name.startswith(".")), key=_natural_key)
+                     and not p.name.startswith(".")), key=natural_key)
     if len(frames) < 2:
         raise EmrError(f"folder {folder} holds {len(frames)} image(s); need at least 2 frames")
     ids = _stem_ids(frames)

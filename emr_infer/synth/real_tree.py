@@ -32,7 +32,6 @@ from __future__ import annotations
 import functools
 import json
 import os
-import re
 import shutil
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -46,7 +45,8 @@ from emr_infer.errors import EmrError
 from emr_infer.geometry.camera import Intrinsics
 from emr_infer.kitti.calib import write_calib_cam_to_cam
 from emr_infer.report.visualize import write_rgb_png
-from emr_infer.runtime.images import IMAGE_SUFFIXES, LIST_SUFFIXES, load_image
+from emr_infer.runtime.images import IMAGE_SUFFIXES, LIST_SUFFIXES, load_image, natural_key
+from emr_infer.runtime.resize import resize_image
 from emr_infer.synth.exact import exact_arrays, write_npz
 from emr_infer.synth.layouts import METADATA, render_items, projections
 from emr_infer.synth.real_depth import DEPTH_SOURCES, depth_file, read_depth_file, resize_depth, stereo_depth
@@ -77,11 +77,6 @@ class SourceFrame:
         return f"{self.index:06d}" if self.video else Path(self.path).stem
 
 
-def _natural(path: Path) -> list[object]:
-    """Sort key of natural order (``frame2`` before ``frame10``)."""
-    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", path.name)]
-
-
 def list_frames(images: str | os.PathLike) -> list[SourceFrame]:
     """The frames of a folder (natural order), a text list (one image a line, ``#`` comments,
     relative to the list's folder) or a video.
@@ -94,7 +89,7 @@ def list_frames(images: str | os.PathLike) -> list[SourceFrame]:
         raise EmrError(f"--images {path} not found")
     if path.is_dir():
         files = sorted((p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
-                        and not p.name.startswith(".")), key=_natural)
+                        and not p.name.startswith(".")), key=natural_key)
         frames = [SourceFrame(str(p), k) for k, p in enumerate(files)]
     elif path.suffix.lower() in LIST_SUFFIXES:
         try:
@@ -163,15 +158,6 @@ class FromRealSettings:
     @property
     def output_intrinsics(self) -> Intrinsics:
         return Intrinsics(*self.intrinsics).resize(self.source_wh, self.size_wh)
-
-
-def resize_frame(image: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
-    """A frame at ``size_wh``: unchanged at its own size, else INTER_AREA down, INTER_LINEAR up."""
-    H, W = image.shape[:2]
-    if (W, H) == tuple(size_wh):
-        return image
-    shrink = size_wh[0] * size_wh[1] < W * H
-    return cv2.resize(image, tuple(size_wh), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 
 
 def read_frame(frame: SourceFrame) -> np.ndarray:
@@ -284,7 +270,7 @@ def frame_depth(settings: FromRealSettings, frame: SourceFrame, image: np.ndarra
             "camera_height_m": settings.camera_height, "scale": float(prediction.scale)}
     if settings.depth == "stereo":
         right = right_frames(settings.right, [frame])[frame.stem]
-        other = resize_frame(read_frame(right), settings.size_wh)
+        other = resize_image(read_frame(right), settings.size_wh)
         return stereo_depth(image, other, K, settings.baseline), {
             "source": "stereo", "right": right.path, "matcher": "OpenCV StereoSGBM (3-way), nearest-fill"}
     path = depth_file(Path(settings.depth), frame.stem)
@@ -311,7 +297,7 @@ def make_source_pair(settings: FromRealSettings, frames: list[SourceFrame],
     """Pair ``pair`` of the tree and its record (see the module docstring for the draws)."""
     frame = frames[frame_index(pair, settings.pairs, len(frames))]
     K = settings.output_intrinsics
-    image = resize_frame(read_frame(frame), settings.size_wh)
+    image = resize_image(read_frame(frame), settings.size_wh)
     depth, depth_record = frame_depth(settings, frame, image, K)
     rng = np.random.default_rng([settings.seed, STREAM, pair])
     scale = check_motion(settings.motion)
