@@ -191,7 +191,9 @@ def build_config(options: dict[str, Any]):
 
 
 def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
-    """Refuse a non-empty ``--out`` without ``--resume``, and config options with it.
+    """Refuse a non-empty ``--out`` without ``--resume``, and config options with it; a folder
+    holding nothing but ``train_log.jsonl`` (a run that stopped before its first checkpoint) is
+    started again, its log replaced.
 
     Under torchrun only rank 0 looks at ``--out``: the other ranks may start after it has
     opened the log there.
@@ -205,8 +207,17 @@ def _check_out(out: Path, resume: bool, ctx: click.Context) -> None:
                            f"(only --max-steps, a longer --cycle-steps, --time-limit, --pack-to "
                            f"and where the data lie: --data, --split, --real-frames)")
         return
-    occupied = out.exists() and (not out.is_dir() or any(out.iterdir()))
-    if occupied and int(os.environ.get("RANK", "0")) == 0:
+    if int(os.environ.get("RANK", "0")) != 0 or not out.exists():
+        return
+    from models_src.train.log import LOG_NAME
+
+    entries = [out] if not out.is_dir() else list(out.iterdir())
+    if [p.name for p in entries] == [LOG_NAME] and entries[0].is_file():
+        # A run that stopped before its first checkpoint left only its log: start it again.
+        click.echo(f"emr: --out {out} holds only the log of a run that wrote no checkpoint; starting again",
+                   err=True)
+        entries[0].unlink()
+    elif entries:
         raise EmrError(f"--out {out} is not empty; use --resume to continue it or pick a new folder")
 
 

@@ -44,6 +44,25 @@ def test_non_empty_out_without_resume_is_refused(raw_root, tmp_path):
     assert result.exit_code == 2 and "is not empty; use --resume" in result.output
 
 
+def test_a_run_that_wrote_only_its_log_starts_again(raw_root, tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / LOG_NAME).write_text('{"step": 1, "stage": 1, "loss": 9.0}\n')  # stopped before its first checkpoint
+    result = _invoke("--config", "compact", "--data", str(raw_root), "--max-steps", "1", "--out", str(out), *TINY)
+    assert result.exit_code == 0, result.output
+    assert "holds only the log of a run that wrote no checkpoint; starting again" in result.output
+    assert [r["step"] for r in read_log(out / LOG_NAME)] == [1] and (out / "last.pt").is_file()
+    assert read_log(out / LOG_NAME)[0]["loss"] != 9.0
+
+
+def test_a_log_beside_other_files_is_still_refused(raw_root, tmp_path):
+    (tmp_path / LOG_NAME).write_text("")
+    (tmp_path / "notes.txt").write_text("mine")
+    result = _invoke("--data", str(raw_root), "--out", str(tmp_path), *TINY)
+    assert result.exit_code == 2 and "is not empty; use --resume" in result.output
+    assert (tmp_path / LOG_NAME).is_file()
+
+
 def test_resume_refuses_to_change_the_config(tmp_path):
     result = _invoke("--out", str(tmp_path), "--resume", "--iters", "3")
     assert result.exit_code == 2 and "cannot change ['iters']" in result.output
