@@ -38,7 +38,10 @@ def preview(sample: SynthSample, scale: float = 1.0, labels: bool = True) -> np.
 
 
 def label_tile(tile: np.ndarray, text: str) -> np.ndarray:
+    """``tile`` with ``text`` in white on a darkened strip at its top left (readable on any tile)."""
     out = np.ascontiguousarray(tile.copy())
     size = max(out.shape[0] / 500.0, 0.35)
-    cv2.putText(out, text, (8, int(24 * size + 6)), cv2.FONT_HERSHEY_SIMPLEX, size, (255, 255, 255), 1, cv2.LINE_AA)
+    (width, height), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, size, 1)
+    out[:height + base + 8, :width + 12] //= 4
+    cv2.putText(out, text, (6, height + 4), cv2.FONT_HERSHEY_SIMPLEX, size, (255, 255, 255), 1, cv2.LINE_AA)
     return out

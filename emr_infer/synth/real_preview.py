@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 
 from emr_infer.report.visualize import flow_to_color
+from emr_infer.synth.preview import label_tile
 from emr_infer.synth.real_pair import RealPair
 
 #: Occlusion-mask colours (RGB): seen at t+1, hidden at t+1, out of view at t+1.
@@ -50,16 +51,6 @@ def occlusion_colors(pair: RealPair) -> np.ndarray:
     return out
 
 
-def caption(tile: np.ndarray, text: str) -> np.ndarray:
-    """``tile`` with ``text`` in white on a dark strip at its top left (readable on any tile)."""
-    out = np.ascontiguousarray(tile.copy())
-    size = max(out.shape[0] / 500.0, 0.35)
-    (width, height), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, size, 1)
-    out[:height + base + 8, :width + 12] //= 4
-    cv2.putText(out, text, (6, height + 4), cv2.FONT_HERSHEY_SIMPLEX, size, (255, 255, 255), 1, cv2.LINE_AA)
-    return out
-
-
 def real_preview(pair: RealPair, scale: float = 1.0, labels: bool = True) -> np.ndarray:
     """(2H, 2W, 3) uint8 RGB: frame t | rendered t+1 (movers outlined) / flow | occlusion mask."""
     s = pair.sample
@@ -72,5 +63,5 @@ def real_preview(pair: RealPair, scale: float = 1.0, labels: bool = True) -> np.
     if labels:
         names = ("frame t (real)", "frame t+1 (rendered)", "flow t -> t+1",
                  "frame t seen / hidden / out of view at t+1")
-        tiles = [caption(tile, name) for tile, name in zip(tiles, names)]
+        tiles = [label_tile(tile, name) for tile, name in zip(tiles, names)]
     return np.vstack([np.hstack(tiles[:2]), np.hstack(tiles[2:])])
